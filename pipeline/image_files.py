@@ -1,0 +1,97 @@
+"""Reading and writing the image files the datasets ship, with channel order fixed once.
+
+OpenCV reads and writes colour images as BGR(A); every helper here takes and returns RGB(A),
+so no reader has to remember the swap.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import tifffile
+from PIL import Image
+
+
+class ImageReadError(ValueError):
+    """An image file is missing, truncated or not what the format says."""
+
+
+def _decode(data: bytes, what: str) -> np.ndarray:
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ImageReadError(f"{what}: cannot be decoded (truncated or not an image)")
+    return image
+
+
+def _swap_rb(image: np.ndarray) -> np.ndarray:
+    """BGR(A) <-> RGB(A); single-channel images pass through."""
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        image = image[..., [2, 1, 0]] if image.shape[2] == 3 else image[..., [2, 1, 0, 3]]
+    return np.ascontiguousarray(image)
+
+
+def read_image(path: str | Path, dtype=None, channels: int | None = None) -> np.ndarray:
+    """Read a PNG/JPEG as stored (RGB(A) channel order), checking dtype and channel count."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ImageReadError(f"{path.name}: {exc.strerror or exc}") from exc
+    image = decode_image(data, path.name)
+    got_channels = 1 if image.ndim == 2 else image.shape[2]
+    if channels is not None and got_channels != channels:
+        raise ImageReadError(f"{path.name}: expected {channels} channels, found {got_channels}")
+    if dtype is not None and image.dtype != np.dtype(dtype):
+        raise ImageReadError(f"{path.name}: expected {np.dtype(dtype)}, found {image.dtype}")
+    return image
+
+
+def write_image(path: str | Path, image: np.ndarray, **params) -> None:
+    """Write an RGB(A) or single-channel uint8/uint16 array as PNG/JPEG."""
+    data = encode_image(image, Path(path).suffix, **params)
+    Path(path).write_bytes(data)
+
+
+def encode_image(image: np.ndarray, ext: str, quality: int = 95) -> bytes:
+    image = _swap_rb(image)
+    flags = [cv2.IMWRITE_JPEG_QUALITY, quality] if ext.lower() in (".jpg", ".jpeg") else []
+    ok, buf = cv2.imencode(ext, image, flags)
+    if not ok:
+        raise ValueError(f"cannot encode an image of shape {image.shape} as {ext}")
+    return buf.tobytes()
+
+
+def decode_image(data: bytes, what: str = "image") -> np.ndarray:
+    """Decode PNG/JPEG bytes into an RGB(A) or single-channel array."""
+    return _swap_rb(_decode(data, what))
+
+
+def read_palette_png(path: str | Path) -> np.ndarray:
+    """Indices of a palette ("P" mode) PNG; OpenCV would return the palette colours instead."""
+    path = Path(path)
+    try:
+        with Image.open(path) as im:
+            if im.mode != "P":
+                raise ImageReadError(f"{path.name}: expected a palette PNG, found mode {im.mode}")
+            return np.array(im, dtype=np.uint8)
+    except (OSError, SyntaxError) as exc:  # PIL reports truncation as OSError
+        raise ImageReadError(f"{path.name}: {exc}") from exc
+
+
+def write_palette_png(path: str | Path, indices: np.ndarray, palette: np.ndarray) -> None:
+    im = Image.fromarray(indices.astype(np.uint8), mode="P")
+    im.putpalette(palette.astype(np.uint8).reshape(-1).tolist())
+    im.save(path)
+
+
+def read_tiff(path: str | Path) -> np.ndarray:
+    path = Path(path)
+    try:
+        return tifffile.imread(path)
+    except Exception as exc:  # tifffile raises several unrelated types for broken files
+        raise ImageReadError(f"{path.name}: unreadable TIFF ({exc})") from exc
+
+
+def write_tiff(path: str | Path, array: np.ndarray) -> None:
+    tifffile.imwrite(path, array)

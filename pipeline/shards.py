@@ -1,0 +1,254 @@
+"""The shard sample contract (design.md, contract 1), schema version 1: encode, decode, read.
+
+This is the only module that knows member names. One WebDataset sample = one window of
+consecutive frames of one scene:
+
+| member                      | content                                                          |
+|-----------------------------|------------------------------------------------------------------|
+| `meta.json`                 | schema_version, dataset, scene_id, split, frame_indices, height, width, scale_factor, world_from_source, motion, pixel_map, depth_encoding, ... |
+| `rgb.NNN.jpg`               | RGB uint8 frame NNN (JPEG, quality in meta)                      |
+| `depth.NNN.png`             | planar depth of frame NNN, 16-bit log code (see below), 0 = invalid |
+| `intrinsics.npy`            | (S,3,3) float32, pixels, OpenCV pixel centres                    |
+| `cam2world.npy`             | (S,4,4) float32, world = first camera                            |
+| `instance_map.png`          | dense_rigid: (H,W) uint16 frame-0 instance ids, 0 = static background |
+| `instance_se3.npy`          | dense_rigid: (S,K+1,4,4) float32, frame-0 points -> frame t, sample world; [:,0] = I |
+| `track_uv.npy`              | sparse_tracks: (N,2) float32 frame-0 pixel (u, v)                |
+| `track_xyz.npy`             | sparse_tracks: (S,N,3) float32 world positions                   |
+| `track_valid.npy`, `track_vis.npy` | sparse_tracks: (S,N) bool                                 |
+
+Depth code: `c = 1 + round((ln z - ln z_min) / (ln z_max - ln z_min) * 65534)` with the sample's
+`meta["depth_encoding"]` = {z_min, z_max}; 0 = invalid. The relative error is at most
+ln(z_max/z_min) / 131068, i.e. below 1e-4 for any depth range up to 1:5e5, and log depth is smooth on
+surfaces, so PNG's predictors compress it well. Arrays are `.npy` without pickling.
+"""
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+
+from .geometry import apply_se3, unproject
+from .image_files import decode_image, encode_image
+
+SCHEMA_VERSION = 1
+MOTION_KINDS = ("dense_rigid", "sparse_tracks", "none")
+DEPTH_CODE_MAX = 65535
+
+
+class SchemaError(ValueError):
+    """A shard sample does not follow the schema this code reads."""
+
+
+@dataclass
+class Sample:
+    """One decoded window. Arrays follow design.md's conventions."""
+
+    key: str
+    meta: dict
+    rgb: np.ndarray  # (S,H,W,3) uint8
+    depth: np.ndarray  # (S,H,W) float32, planar z, 0 = invalid
+    intrinsics: np.ndarray  # (S,3,3)
+    cam2world: np.ndarray  # (S,4,4)
+    instance_map: np.ndarray | None = None  # (H,W) int
+    instance_se3: np.ndarray | None = None  # (S,K+1,4,4)
+    tracks: dict[str, np.ndarray] = field(default_factory=dict)  # track_uv/xyz/valid/vis
+
+    def as_dict(self) -> dict:
+        out = {"__key__": self.key, "meta": self.meta, "rgb": self.rgb, "depth": self.depth,
+               "intrinsics": self.intrinsics, "cam2world": self.cam2world}
+        if self.instance_map is not None:
+            out["instance_map"] = self.instance_map
+            out["instance_se3"] = self.instance_se3
+        out.update(self.tracks)
+        return out
+
+
+# --------------------------------------------------------------------------- depth code
+
+
+def encode_depth(depth: np.ndarray) -> tuple[list[bytes], dict]:
+    """(S,H,W) planar depth -> per-frame 16-bit PNG bytes and the encoding parameters."""
+    valid = depth > 0
+    if not valid.any():
+        params = {"kind": "log16", "z_min": 1.0, "z_max": 1.0}
+        return [encode_image(np.zeros(d.shape, np.uint16), ".png") for d in depth], params
+    z_min, z_max = float(depth[valid].min()), float(depth[valid].max())
+    span = max(np.log(z_max) - np.log(z_min), 1e-12)
+    codes = np.zeros(depth.shape, np.uint16)
+    codes[valid] = 1 + np.round((np.log(depth[valid]) - np.log(z_min)) / span * (DEPTH_CODE_MAX - 1))
+    return [encode_image(c, ".png") for c in codes], {"kind": "log16", "z_min": z_min, "z_max": z_max}
+
+
+def decode_depth(frames: list[bytes], params: dict) -> np.ndarray:
+    if params.get("kind") != "log16":
+        raise SchemaError(f"unknown depth encoding {params.get('kind')!r}")
+    codes = np.stack([decode_image(f, "depth") for f in frames]).astype(np.float64)
+    span = np.log(params["z_max"]) - np.log(params["z_min"])
+    depth = np.exp(np.log(params["z_min"]) + (codes - 1) / (DEPTH_CODE_MAX - 1) * span)
+    return np.where(codes > 0, depth, 0.0).astype(np.float32)
+
+
+# --------------------------------------------------------------------------- encode / decode
+
+
+def _npy(array: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
+    return buf.getvalue()
+
+
+def _from_npy(data: bytes) -> np.ndarray:
+    return np.load(io.BytesIO(data), allow_pickle=False)
+
+
+def validate(sample: Sample) -> None:
+    """Check shapes and the contract's invariants before a sample is written."""
+    s, h, w, _ = sample.rgb.shape
+    meta = sample.meta
+    if "." in sample.key:
+        raise SchemaError(f"key {sample.key!r} contains a dot (WebDataset splits keys at the first dot)")
+    if sample.rgb.dtype != np.uint8:
+        raise SchemaError(f"rgb must be uint8, got {sample.rgb.dtype}")
+    expect = {"depth": (s, h, w), "intrinsics": (s, 3, 3), "cam2world": (s, 4, 4)}
+    for name, shape in expect.items():
+        if getattr(sample, name).shape != shape:
+            raise SchemaError(f"{name} has shape {getattr(sample, name).shape}, expected {shape}")
+    if not np.isfinite(sample.depth).all() or (sample.depth < 0).any():
+        raise SchemaError("depth must be finite and non-negative (0 = invalid)")
+    if meta.get("motion") not in MOTION_KINDS:
+        raise SchemaError(f"meta.motion must be one of {MOTION_KINDS}, got {meta.get('motion')!r}")
+    if meta["motion"] == "dense_rigid":
+        if sample.instance_map is None or sample.instance_map.shape != (h, w):
+            raise SchemaError("dense_rigid samples need an (H,W) instance_map")
+        k1 = sample.instance_se3.shape[1]
+        if sample.instance_se3.shape != (s, k1, 4, 4) or sample.instance_map.max() >= k1:
+            raise SchemaError("instance_se3 must be (S,K+1,4,4) with an entry for every instance id")
+    if meta["motion"] == "sparse_tracks":
+        n = sample.tracks["track_uv"].shape[0]
+        want = {"track_uv": (n, 2), "track_xyz": (s, n, 3), "track_valid": (s, n), "track_vis": (s, n)}
+        for name, shape in want.items():
+            if sample.tracks.get(name) is None or sample.tracks[name].shape != shape:
+                raise SchemaError(f"{name} must have shape {shape}")
+
+
+def encode_sample(sample: Sample, jpeg_quality: int = 95) -> dict[str, bytes]:
+    """Sample -> {member name: bytes} for a WebDataset TarWriter (plus `__key__`)."""
+    validate(sample)
+    depth_pngs, depth_params = encode_depth(sample.depth)
+    meta = dict(sample.meta, schema_version=SCHEMA_VERSION, depth_encoding=depth_params,
+                num_frames=int(sample.rgb.shape[0]), height=int(sample.rgb.shape[1]),
+                width=int(sample.rgb.shape[2]), jpeg_quality=jpeg_quality)
+    out: dict[str, bytes] = {"__key__": sample.key, "meta.json": json.dumps(meta, sort_keys=True).encode()}
+    for t, (frame, depth_png) in enumerate(zip(sample.rgb, depth_pngs)):
+        out[f"rgb.{t:03d}.jpg"] = encode_image(frame, ".jpg", quality=jpeg_quality)
+        out[f"depth.{t:03d}.png"] = depth_png
+    out["intrinsics.npy"] = _npy(sample.intrinsics.astype(np.float32))
+    out["cam2world.npy"] = _npy(sample.cam2world.astype(np.float32))
+    if sample.instance_map is not None:
+        out["instance_map.png"] = encode_image(sample.instance_map.astype(np.uint16), ".png")
+        out["instance_se3.npy"] = _npy(sample.instance_se3.astype(np.float32))
+    for name in ("track_uv", "track_xyz"):
+        if name in sample.tracks:
+            out[f"{name}.npy"] = _npy(sample.tracks[name].astype(np.float32))
+    for name in ("track_valid", "track_vis"):
+        if name in sample.tracks:
+            out[f"{name}.npy"] = _npy(sample.tracks[name].astype(bool))
+    return out
+
+
+def decode_sample(raw: dict) -> dict:
+    """{member name: bytes} (as WebDataset yields it) -> the decoded sample dict of the public API."""
+    key = raw.get("__key__", "?")
+    if "meta.json" not in raw:
+        raise SchemaError(f"sample {key}: no meta.json")
+    meta = json.loads(raw["meta.json"])
+    version = meta.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise SchemaError(f"sample {key}: schema version {version}, this code reads {SCHEMA_VERSION}")
+    s = meta["num_frames"]
+    try:
+        rgb = np.stack([decode_image(raw[f"rgb.{t:03d}.jpg"], f"{key} rgb {t}") for t in range(s)])
+        depth = decode_depth([raw[f"depth.{t:03d}.png"] for t in range(s)], meta["depth_encoding"])
+    except KeyError as exc:
+        raise SchemaError(f"sample {key}: missing member {exc.args[0]}") from exc
+    out = {"__key__": key, "meta": meta, "rgb": rgb, "depth": depth,
+           "intrinsics": _from_npy(raw["intrinsics.npy"]), "cam2world": _from_npy(raw["cam2world.npy"])}
+    if "instance_map.png" in raw:
+        out["instance_map"] = decode_image(raw["instance_map.png"], f"{key} instance_map").astype(np.int64)
+        out["instance_se3"] = _from_npy(raw["instance_se3.npy"])
+    for name in ("track_uv", "track_xyz", "track_valid", "track_vis"):
+        if f"{name}.npy" in raw:
+            out[name] = _from_npy(raw[f"{name}.npy"])
+    return out
+
+
+# --------------------------------------------------------------------------- reading shards
+
+
+def shard_paths(path_or_paths: str | Path | Iterable[str | Path]) -> list[str]:
+    """Expand a shard, a folder (searched recursively for .tar) or a list of either."""
+    items = [path_or_paths] if isinstance(path_or_paths, (str, Path)) else list(path_or_paths)
+    out: list[str] = []
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            out.extend(str(x) for x in sorted(p.rglob("*.tar")))
+        else:
+            out.append(str(item))
+    return out
+
+
+def iter_raw_samples(path_or_paths) -> Iterator[dict]:
+    """Undecoded samples ({member: bytes}) of the given shards, in order."""
+    import webdataset as wds
+
+    urls = shard_paths(path_or_paths)
+    if not urls:
+        return
+    dataset = wds.WebDataset(urls, shardshuffle=False, nodesplitter=None, workersplitter=None, empty_check=False)
+    for raw in dataset:
+        yield {k: v for k, v in raw.items() if k != "__url__" and k != "__local_path__"}
+
+
+def iter_samples(path_or_paths) -> Iterator[dict]:
+    """Decoded samples (dicts with meta, rgb, depth, intrinsics, cam2world, ...) of shards or folders."""
+    for raw in iter_raw_samples(path_or_paths):
+        yield decode_sample(raw)
+
+
+# --------------------------------------------------------------------------- dense rigid motion
+
+
+def frame0_points(sample: dict) -> np.ndarray:
+    """(H,W,3) world points of frame 0 from its depth (NaN where depth is invalid)."""
+    points = apply_se3(sample["cam2world"][0].astype(np.float64), unproject(sample["depth"][0], sample["intrinsics"][0]))
+    return np.where(sample["depth"][0][..., None] > 0, points, np.nan)
+
+
+def dense_tracks(sample: dict) -> np.ndarray:
+    """(S,H,W,3) world positions over time of every frame-0 pixel of a dense_rigid sample.
+
+    Each instance's rotation and translation are applied to its pixels' frame-0 points; no
+    per-pixel transform is built. Pixels without depth are NaN.
+    """
+    if sample["meta"]["motion"] != "dense_rigid":
+        raise ValueError(f"dense_tracks needs a dense_rigid sample, got {sample['meta']['motion']}")
+    points = frame0_points(sample)
+    ids = sample["instance_map"]
+    se3 = sample["instance_se3"].astype(np.float64)  # (S,K+1,4,4)
+    tracks = np.empty((se3.shape[0],) + points.shape)
+    for k in np.unique(ids):
+        mask = ids == k
+        tracks[:, mask] = np.einsum("sij,nj->sni", se3[:, k, :3, :3], points[mask]) + se3[:, k, None, :3, 3]
+    return tracks
+
+
+def moving_mask(sample: dict, tolerance: float = 1e-6) -> np.ndarray:
+    """(H,W) bool: frame-0 pixels whose instance moves at some frame."""
+    se3 = sample["instance_se3"]
+    moving = np.abs(se3 - np.eye(4)).reshape(se3.shape[0], se3.shape[1], -1).max(axis=(0, 2)) > tolerance
+    return moving[sample["instance_map"]]

@@ -1,0 +1,41 @@
+"""What every dataset reader provides to the job: a list of scenes and a converter per scene."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterator, Protocol
+
+from ..shards import Sample
+
+
+class SceneError(ValueError):
+    """The scene's input is broken; the message is the reason written to the report."""
+
+
+class SceneFiltered(Exception):
+    """The scene is fine but does not pass a configured quality filter (reason in the message)."""
+
+
+@dataclass(frozen=True)
+class SceneRef:
+    """A scene to convert: enough to find it again, nothing loaded yet."""
+
+    scene_id: str
+    split: str
+    location: str  # a folder, a file, or a file plus a record offset; the reader knows
+    extra: dict = field(default_factory=dict, hash=False, compare=False)
+
+
+class Source(Protocol):
+    name: str
+
+    def list_scenes(self) -> list[SceneRef]:
+        """Every scene of the configured root and splits, in a stable order."""
+
+    def convert(self, ref: SceneRef) -> Iterator[Sample]:
+        """The samples of one scene; raises SceneError or SceneFiltered."""
+
+
+def sanitise_key(text: str) -> str:
+    """A WebDataset key part: no dots (the reader splits at the first dot), no path separators."""
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in text)
+

@@ -1,0 +1,62 @@
+"""Shared fixtures: generated Kubric-format scenes with known motion, a small local Ray."""
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from pipeline import synthetic
+
+# Small scenes keep the suite fast; 112 = 8 * 14, so `long_side=112` keeps the pixel grid as is.
+SIZE = 112
+FRAMES = 8
+
+
+@pytest.fixture(scope="session")
+def scene_spec():
+    return synthetic.make_scene(seed=3, num_frames=FRAMES, height=SIZE, width=SIZE)
+
+
+@pytest.fixture(scope="session")
+def scene_dir(tmp_path_factory, scene_spec):
+    """One raw Kubric scene folder (read-only: copy it before breaking it)."""
+    return synthetic.write_scene(scene_spec, tmp_path_factory.mktemp("kubric") / "train" / "00003")
+
+
+@pytest.fixture(scope="session")
+def raw_root(tmp_path_factory):
+    """A raw dataset root with three small scenes: train/00010..00011, validation/00012."""
+    root = tmp_path_factory.mktemp("kubric_root")
+    synthetic.write_sample_dataset(root / "train", num_scenes=2, seed=10, num_frames=FRAMES, height=SIZE, width=SIZE)
+    synthetic.write_sample_dataset(root / "validation", num_scenes=1, seed=12, num_frames=FRAMES, height=SIZE, width=SIZE)
+    return root
+
+
+def job_config(root, out, **overrides) -> dict:
+    """The plain-dict job config (as pipeline.preprocess resolves it) for small test scenes."""
+    cfg = {
+        "output_dir": str(out), "num_workers": 0, "limit": None, "progress": False,
+        "resolution": {"long_side": SIZE, "multiple": 14},
+        "shard": {"max_samples": 2, "jpeg_quality": 95},
+        "ray": {"address": None, "cpus_per_task": 1, "max_retries": 3, "object_store_memory": 150 * 2**20},
+        "dataset": {"name": "kubric", "root": str(root), "splits": None, "alignment": {}},
+    }
+    for key, value in overrides.items():
+        section, _, name = key.partition(".")
+        if name:
+            cfg[section][name] = value
+        else:
+            cfg[key] = value
+    return cfg
+
+
+@pytest.fixture(scope="session")
+def ray_local():
+    """One local Ray for the whole session (starting one costs seconds)."""
+    import ray
+
+    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=150 * 2**20, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": os.path.dirname(os.path.dirname(__file__))}})
+    yield ray
+    ray.shutdown()

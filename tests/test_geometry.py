@@ -1,0 +1,132 @@
+"""Geometry conventions and algorithms, on hand-computed cases."""
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pipeline import geometry as geo
+
+
+def test_quaternion_order_is_w_first():
+    # 90 degrees about +z written (w, x, y, z): x axis goes to y.
+    q = [np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)]
+    r = geo.quat_wxyz_to_matrix(np.array(q))
+    np.testing.assert_allclose(r @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+    # Read as (x, y, z, w) the same numbers would be a rotation about a tilted axis.
+    assert not np.allclose(Rotation.from_quat(q).as_matrix(), r)
+    np.testing.assert_allclose(geo.matrix_to_quat_wxyz(r), q, atol=1e-12)
+
+
+def test_blender_to_opencv_axes():
+    # A Blender camera at the origin with identity rotation looks along -z with +y up;
+    # in OpenCV terms a point in front (world -z) has positive z, a point above has negative y.
+    c2w_cv = np.eye(4) @ geo.GL_TO_CV
+    w2c = geo.invert_se3(c2w_cv)
+    np.testing.assert_allclose(geo.apply_se3(w2c, np.array([0.0, 0, -2])), [0, 0, 2])
+    np.testing.assert_allclose(geo.apply_se3(w2c, np.array([0.0, 1, -2])), [0, -1, 2])
+    np.testing.assert_allclose(geo.apply_se3(w2c, np.array([1.0, 0, -2])), [1, 0, 2])
+
+
+def test_principal_point_is_half_pixel_left_of_raster_centre():
+    k = geo.intrinsics_from_focal(35, 32, 512, 256)
+    assert k[0, 0] == pytest.approx(560.0) and k[1, 1] == pytest.approx(560.0)
+    assert (k[0, 2], k[1, 2]) == (255.5, 127.5)
+
+
+def test_ray_distance_to_planar_depth():
+    k = np.array([[100.0, 0, 1.5], [0, 100.0, 1.5], [0, 0, 1]])
+    ray = np.full((4, 4), 10.0)
+    z = geo.ray_distance_to_planar(ray, k)
+    # pixel (u=0, v=3): ray (-1.5/100, 1.5/100, 1)
+    expected = 10.0 / np.sqrt(1 + 0.015**2 + 0.015**2)
+    assert z[3, 0] == pytest.approx(expected, rel=1e-6)
+    assert (z <= 10.0).all()
+
+
+def test_unproject_project_round_trip():
+    k = np.array([[80.0, 0, 31.5], [0, 90.0, 23.5], [0, 0, 1]])
+    depth = np.random.default_rng(0).uniform(1, 5, size=(48, 64))
+    pts = geo.unproject(depth, k)
+    uv, z = geo.project(pts, k)
+    np.testing.assert_allclose(uv, geo.pixel_grid(48, 64), atol=1e-9)
+    np.testing.assert_allclose(z, depth)
+
+
+@pytest.mark.parametrize("with_scale", [False, True])
+def test_umeyama_recovers_a_known_transform(with_scale):
+    rng = np.random.default_rng(1)
+    src = rng.normal(size=(200, 3))
+    rot = Rotation.from_rotvec([0.3, -1.2, 0.7]).as_matrix()
+    scale = 2.5 if with_scale else 1.0
+    dst = scale * src @ rot.T + [1.0, -2.0, 3.0]
+    fit = geo.umeyama(src, dst, with_scale=with_scale)
+    np.testing.assert_allclose(fit.rotation, rot, atol=1e-10)
+    np.testing.assert_allclose(fit.translation, [1, -2, 3], atol=1e-10)
+    assert fit.scale == pytest.approx(scale)
+    assert fit.rms_residual < 1e-10
+
+
+def test_umeyama_never_returns_a_reflection():
+    rng = np.random.default_rng(2)
+    src = rng.normal(size=(50, 3))
+    dst = src * [1, 1, -1]  # a mirror image: the best proper rotation is not the mirror
+    fit = geo.umeyama(src, dst)
+    assert np.linalg.det(fit.rotation) == pytest.approx(1.0)
+
+
+def test_first_frame_alignment_ignores_a_few_outliers():
+    rng = np.random.default_rng(3)
+    world = rng.uniform(-1, 1, size=(500, 3))
+    w2c = geo.se3(Rotation.from_rotvec([0.1, 0.2, -0.3]).as_matrix(), [0.5, 0.1, 4.0])
+    cam = geo.apply_se3(w2c, world)
+    cam[:20] += rng.normal(scale=0.5, size=(20, 3))  # edge pixels with a neighbour's depth
+    fit = geo.fit_first_frame_alignment(world, cam)
+    np.testing.assert_allclose(fit.world_to_camera, w2c, atol=1e-9)
+    assert fit.rms_residual < 1e-9 < fit.rms_residual_all
+    rot_deg, trans = geo.pose_disagreement(fit.world_to_camera, geo.invert_se3(w2c))
+    assert rot_deg < 1e-6 and trans < 1e-9
+
+
+def test_resize_map_updates_intrinsics_exactly():
+    k = geo.intrinsics_from_focal(35, 32, 128, 96)
+    pm = geo.resize_map((96, 128), geo.target_size(96, 128, 518))
+    k2 = pm.apply_to_intrinsics(k)
+    point = np.array([0.3, -0.2, 2.0])
+    uv, _ = geo.project(point, k)
+    uv2, _ = geo.project(point, k2)
+    np.testing.assert_allclose(uv2, pm.to_sample(uv), atol=1e-9)
+    np.testing.assert_allclose(pm.to_source(uv2), uv, atol=1e-9)
+    # The images' outer edges map onto each other: -0.5 -> -0.5 and W - 0.5 -> W' - 0.5.
+    np.testing.assert_allclose(pm.to_sample(np.array([-0.5, -0.5])), [-0.5, -0.5], atol=1e-12)
+    np.testing.assert_allclose(pm.to_sample(np.array([127.5, 95.5])), [518 - 0.5, 392 - 0.5], atol=1e-9)
+
+
+def test_target_size_keeps_aspect_in_multiples_of_14():
+    assert geo.target_size(512, 512, 518) == (518, 518)
+    assert geo.target_size(480, 640, 518) == (392, 518)
+    assert geo.target_size(1280, 720, 518) == (518, 294)
+    with pytest.raises(ValueError):
+        geo.target_size(10, 10, 500)
+
+
+def test_resize_nearest_never_blends_ids():
+    ids = np.zeros((4, 4), np.int64)
+    ids[:, 2:] = 7
+    pm = geo.resize_map((4, 4), (10, 10))
+    out = geo.resize_nearest(ids, pm, (10, 10))
+    assert set(np.unique(out)) == {0, 7}
+    assert (out[:, :5] == 0).all() and (out[:, 5:] == 7).all()
+    stack = np.stack([ids, ids * 2])
+    np.testing.assert_array_equal(geo.resize_nearest(stack, pm, (10, 10), row_axis=1)[1], out * 2)
+
+
+def test_scale_normalisation_gives_mean_one():
+    rng = np.random.default_rng(4)
+    depth = rng.uniform(2, 9, size=(3, 20, 30))
+    depth[0, :5] = 0  # invalid pixels do not count
+    k = np.repeat(geo.intrinsics_from_focal(35, 32, 30, 20)[None], 3, 0)
+    c2w = geo.se3(Rotation.from_rotvec(rng.normal(size=(3, 3)) * 0.2).as_matrix(), rng.normal(size=(3, 3)))
+    s = geo.normalise_depth_scene(depth, k, c2w)
+    c2w_n = c2w.copy()
+    c2w_n[:, :3, 3] /= s
+    pts = geo.depth_points_in_world(depth / s, k, c2w_n)
+    assert geo.mean_point_distance(pts, depth > 0) == pytest.approx(1.0, rel=1e-9)
