@@ -88,9 +88,12 @@ def write_palette_png(path: str | Path, indices: np.ndarray, palette: np.ndarray
 def read_tiff(path: str | Path) -> np.ndarray:
     path = Path(path)
     try:
-        return tifffile.imread(path)
+        array = tifffile.imread(path)
     except Exception as exc:  # tifffile raises several unrelated types for broken files
         raise ImageReadError(f"{path.name}: unreadable TIFF ({exc})") from exc
+    if not isinstance(array, np.ndarray) or array.ndim < 2 or array.size == 0:
+        raise ImageReadError(f"{path.name}: unreadable TIFF (no image data)")
+    return array
 
 
 def write_tiff(path: str | Path, array: np.ndarray) -> None:

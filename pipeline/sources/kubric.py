@@ -103,8 +103,9 @@ def _load_metadata(folder: Path) -> dict:
 def _frame_count(folder: Path, pattern: str) -> int:
     regex = re.compile("^" + pattern.replace("{:05d}", r"(\d{5})") + "$")
     indices = sorted(int(m.group(1)) for p in folder.iterdir() if (m := regex.match(p.name)))
-    if indices != list(range(len(indices))):
-        raise SceneError(f"{pattern.format(0).replace('00000', '*')} frames are not numbered 0..{len(indices) - 1}")
+    missing = sorted(set(range(max(indices, default=-1) + 1)) - set(indices))
+    if missing:
+        raise SceneError(f"{pattern.format(0).replace('00000', '*')}: frame(s) {missing} missing")
     return len(indices)
 
 

@@ -1,0 +1,107 @@
+"""The shard contract: encode/decode round trip, depth precision, schema checks."""
+import io
+import tarfile
+
+import numpy as np
+import pytest
+
+from pipeline import shards
+from pipeline.shards import Sample, SchemaError
+
+
+def make_sample(key="ds_scene_000", s=3, h=28, w=42, k=2):
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.5, 80.0, size=(s, h, w)).astype(np.float32)
+    depth[0, 0, :5] = 0
+    se3 = np.tile(np.eye(4), (s, k + 1, 1, 1))
+    se3[:, 1, :3, 3] = rng.normal(size=(s, 3))
+    v, u = np.mgrid[0:h, 0:w]
+    rgb = np.stack([u * 255 // w, v * 255 // h, np.full((h, w), 30)], -1).astype(np.uint8)  # smooth, R != B
+    return Sample(key=key, meta={"dataset": "ds", "scene_id": "scene", "split": "train", "motion": "dense_rigid",
+                                 "scale_factor": 2.0, "frame_indices": [0, 1, 2]},
+                  rgb=np.repeat(rgb[None], s, 0), depth=depth,
+                  intrinsics=np.repeat(np.eye(3)[None], s, 0), cam2world=np.tile(np.eye(4), (s, 1, 1)),
+                  instance_map=rng.integers(0, k + 1, size=(h, w)), instance_se3=se3)
+
+
+def test_round_trip_keeps_everything():
+    sample = make_sample()
+    decoded = shards.decode_sample(shards.encode_sample(sample))
+    assert decoded["meta"]["schema_version"] == shards.SCHEMA_VERSION
+    assert decoded["meta"]["scale_factor"] == 2.0
+    np.testing.assert_array_equal(decoded["instance_map"], sample.instance_map)
+    np.testing.assert_allclose(decoded["instance_se3"], sample.instance_se3, atol=1e-6)
+    np.testing.assert_allclose(decoded["cam2world"], sample.cam2world)
+    assert np.abs(decoded["rgb"].astype(int) - sample.rgb).mean() < 3  # JPEG: lossy, channel order kept
+    assert (decoded["depth"][0, 0, :5] == 0).all()
+
+
+def test_depth_code_relative_error_below_1e_4():
+    sample = make_sample()
+    decoded = shards.decode_sample(shards.encode_sample(sample))
+    valid = sample.depth > 0
+    rel = np.abs(decoded["depth"][valid] / sample.depth[valid] - 1)
+    assert rel.max() < 1e-4
+    bound = np.log(sample.depth[valid].max() / sample.depth[valid].min()) / (2 * 65534)
+    assert rel.max() <= bound * 1.01 + 1e-7
+
+
+def test_sparse_tracks_round_trip():
+    rng = np.random.default_rng(1)
+    sample = make_sample()
+    sample.meta["motion"] = "sparse_tracks"
+    sample.instance_map = sample.instance_se3 = None
+    sample.tracks = {"track_uv": rng.uniform(0, 40, (5, 2)), "track_xyz": rng.normal(size=(3, 5, 3)),
+                     "track_valid": rng.random((3, 5)) > 0.5, "track_vis": rng.random((3, 5)) > 0.5}
+    decoded = shards.decode_sample(shards.encode_sample(sample))
+    for name, value in sample.tracks.items():
+        np.testing.assert_allclose(decoded[name], value, atol=1e-6)
+    assert decoded["track_valid"].dtype == bool
+
+
+def test_dotted_keys_and_bad_shapes_are_refused():
+    with pytest.raises(SchemaError, match="dot"):
+        shards.encode_sample(make_sample(key="a.b"))
+    bad = make_sample()
+    bad.instance_se3 = bad.instance_se3[:, :1]
+    with pytest.raises(SchemaError, match="instance_se3"):
+        shards.encode_sample(bad)
+    bad = make_sample()
+    bad.depth[1, 2, 3] = np.nan
+    with pytest.raises(SchemaError, match="finite"):
+        shards.encode_sample(bad)
+
+
+def test_schema_version_is_checked():
+    raw = shards.encode_sample(make_sample())
+    raw["meta.json"] = raw["meta.json"].replace(b'"schema_version": 1', b'"schema_version": 99')
+    with pytest.raises(SchemaError, match="schema version 99"):
+        shards.decode_sample(raw)
+
+
+def test_iter_samples_reads_tars_and_folders(tmp_path):
+    import webdataset as wds
+
+    path = tmp_path / "split" / "x-000.tar"
+    path.parent.mkdir()
+    with wds.TarWriter(str(path)) as writer:
+        writer.write(shards.encode_sample(make_sample("ds_a_000")))
+        writer.write(shards.encode_sample(make_sample("ds_b_000")))
+    keys = [s["__key__"] for s in shards.iter_samples(tmp_path)]
+    assert keys == ["ds_a_000", "ds_b_000"]
+    with tarfile.open(path) as tar:
+        names = tar.getnames()
+    assert "ds_a_000.rgb.000.jpg" in names and "ds_a_000.instance_se3.npy" in names
+    assert not any(n.endswith((".pth", ".pickle", ".pyd")) for n in names)
+    np.load(io.BytesIO(shards.encode_sample(make_sample())["cam2world.npy"]), allow_pickle=False)
+
+
+def test_dense_tracks_apply_instance_motion():
+    sample = make_sample()
+    decoded = shards.decode_sample(shards.encode_sample(sample))
+    tracks = shards.dense_tracks(decoded)
+    p0 = shards.frame0_points(decoded)
+    m = decoded["instance_map"] == 1
+    np.testing.assert_allclose(tracks[2][m], p0[m] + decoded["instance_se3"][2, 1, :3, 3], atol=1e-5)
+    np.testing.assert_allclose(tracks[2][decoded["instance_map"] == 0], p0[decoded["instance_map"] == 0])
+    assert shards.moving_mask(decoded).sum() == m.sum()

@@ -1,0 +1,120 @@
+"""Camera pose metrics: AUC@3 / AUC@30 over frame pairs, ATE and RPE.
+
+AUC (``reference/metrics.md`` §4.1, VGGT CO3D / DA3 benchmark):
+
+* all unordered pairs i < j; the relative pose is VGGT's composition
+  ``E_i E_j^-1 = w2c_i c2w_j`` (camera j -> camera i). It does not depend on the world frame,
+  so re-basing on camera 0 (DA3) is unnecessary; DA3's ``E_i^-1 E_j`` after re-basing can
+  differ slightly — this module uses VGGT's;
+* rotation error = geodesic angle from unit quaternions, ``arccos(1 - 2 max(1 - <q, q'>^2,
+  1e-15))`` (identical poses give ~3.6e-6 deg, as the reference);
+* translation error = angle between the directions, sign-invariant, ``arccos(|cos|)`` in
+  [0, 90] deg; zero translation gives 90 deg; NaN/inf -> 1e6;
+* per pair the error is the MAXIMUM of the two;
+* AUC@T = (1/T) sum_{k=1..T} F(k), F(k) = fraction with error < k (the last bin includes T).
+
+ATE / RPE (§4.2, evo as used by MonST3R/CUT3R/4RC): Sim(3) Umeyama alignment of the camera
+centres, ATE = RMSE of the aligned positions, RPE with delta = 1 frame (translation RMSE and
+rotation RMSE in degrees) on the aligned trajectory.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ._array import as_numpy
+
+
+def _relative_poses(c2w: np.ndarray):
+    w2c = np.linalg.inv(c2w)
+    i, j = np.triu_indices(c2w.shape[0], k=1)
+    return w2c[i] @ c2w[j]
+
+
+def rotation_angle_deg(r_gt: np.ndarray, r_pred: np.ndarray, eps: float = 1e-15) -> np.ndarray:
+    """Geodesic angle (deg) between rotation stacks (k, 3, 3), via unit quaternions."""
+    q1 = Rotation.from_matrix(r_gt).as_quat()
+    q2 = Rotation.from_matrix(r_pred).as_quat()
+    loss = np.maximum(1.0 - np.sum(q1 * q2, axis=-1) ** 2, eps)
+    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * loss, -1.0, 1.0)))
+
+
+def translation_angle_deg(t_gt: np.ndarray, t_pred: np.ndarray, eps: float = 1e-15) -> np.ndarray:
+    """Sign-invariant angle (deg) between translation directions (k, 3); 90 for a zero vector."""
+    a = t_gt / (np.linalg.norm(t_gt, axis=-1, keepdims=True) + eps)
+    b = t_pred / (np.linalg.norm(t_pred, axis=-1, keepdims=True) + eps)
+    loss = np.maximum(1.0 - np.sum(a * b, axis=-1) ** 2, eps)
+    err = np.degrees(np.arccos(np.sqrt(np.clip(1.0 - loss, 0.0, 1.0))))
+    return np.where(np.isfinite(err), err, 1e6)
+
+
+def auc_from_errors(errors, threshold: int) -> float:
+    """1-degree-step AUC: mean over k = 1..T of the fraction of errors < k (<= T for the last)."""
+    e = np.asarray(errors, np.float64).reshape(-1)
+    if e.size == 0:
+        raise ValueError("no errors to score")
+    fracs = [np.mean(e < k) for k in range(1, threshold)] + [np.mean(e <= threshold)]
+    return float(np.mean(fracs))
+
+
+def pair_errors(pred_cam2world, gt_cam2world) -> dict:
+    """Per-pair rotation, translation and max errors (deg) for all pairs i < j."""
+    p = as_numpy(pred_cam2world, np.float64)
+    g = as_numpy(gt_cam2world, np.float64)
+    if p.shape != g.shape or p.ndim != 3 or p.shape[1:] != (4, 4) or p.shape[0] < 2:
+        raise ValueError(f"expected matching (n >= 2, 4, 4) poses, got {p.shape} and {g.shape}")
+    rp, rg = _relative_poses(p), _relative_poses(g)
+    r_err = rotation_angle_deg(rg[:, :3, :3], rp[:, :3, :3])
+    t_err = translation_angle_deg(rg[:, :3, 3], rp[:, :3, 3])
+    return {"rotation": r_err, "translation": t_err, "max": np.maximum(r_err, t_err)}
+
+
+def pose_auc(pred_cam2world, gt_cam2world, thresholds=(3, 30)) -> dict:
+    """AUC@T of the per-pair max(rotation, translation) angle error, for each T.
+
+    Poses are cam2world (n, 4, 4) (OpenCV). Returns ``{"auc@3": .., "auc@30": .., "num_pairs"}``
+    plus the mean rotation / translation errors (deg).
+    """
+    err = pair_errors(pred_cam2world, gt_cam2world)
+    out = {f"auc@{int(t)}": auc_from_errors(err["max"], int(t)) for t in thresholds}
+    out["num_pairs"] = int(err["max"].size)
+    out["rotation_error_mean"] = float(np.mean(err["rotation"]))
+    out["translation_error_mean"] = float(np.mean(err["translation"]))
+    return out
+
+
+def umeyama_sim3(src: np.ndarray, dst: np.ndarray):
+    """Least-squares (s, R, t) with dst ~ s R src + t (Umeyama 1991, reflection-corrected)."""
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    a, b = src - mu_s, dst - mu_d
+    cov = b.T @ a / src.shape[0]
+    u, sv, vt = np.linalg.svd(cov)
+    d = np.ones(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        d[-1] = -1.0
+    rot = u @ np.diag(d) @ vt
+    var = np.mean(np.sum(a**2, axis=1))
+    s = np.sum(sv * d) / var
+    return float(s), rot, mu_d - s * rot @ mu_s
+
+
+def ate_rpe(pred_cam2world, gt_cam2world) -> dict:
+    """ATE (RMSE of Sim(3)-aligned camera centres) and RPE (delta = 1 frame, RMSE).
+
+    Returns ``ate``, ``rpe_trans``, ``rpe_rot_deg`` and the alignment ``scale``.
+    """
+    p = as_numpy(pred_cam2world, np.float64).copy()
+    g = as_numpy(gt_cam2world, np.float64)
+    if p.shape != g.shape or p.shape[0] < 3:
+        raise ValueError("need matching trajectories of at least 3 poses")
+    s, r, t = umeyama_sim3(p[:, :3, 3], g[:, :3, 3])
+    p[:, :3, 3] = s * p[:, :3, 3] @ r.T + t
+    p[:, :3, :3] = r[None] @ p[:, :3, :3]
+    ate = float(np.sqrt(np.mean(np.sum((p[:, :3, 3] - g[:, :3, 3]) ** 2, axis=1))))
+    rel_p = np.linalg.inv(p[:-1]) @ p[1:]
+    rel_g = np.linalg.inv(g[:-1]) @ g[1:]
+    e = np.linalg.inv(rel_g) @ rel_p
+    rpe_t = float(np.sqrt(np.mean(np.sum(e[:, :3, 3] ** 2, axis=1))))
+    ang = np.degrees(Rotation.from_matrix(e[:, :3, :3]).magnitude())
+    return {"ate": ate, "rpe_trans": rpe_t, "rpe_rot_deg": float(np.sqrt(np.mean(ang**2))), "scale": s}
