@@ -202,10 +202,12 @@ def _run_ray(cfg, groups, out_dir, on_done):
             kwargs["num_cpus"] = cfg["num_workers"] * ray_cfg.get("cpus_per_task", 1)
             if ray_cfg.get("object_store_memory"):
                 kwargs["object_store_memory"] = int(ray_cfg["object_store_memory"])
-        # Workers must import this project: ship the source tree unless it is installed.
-        project_root = str(Path(__file__).resolve().parent.parent)
-        kwargs["runtime_env"] = {"env_vars": {"PYTHONPATH": os.pathsep.join(
-            [project_root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}}
+            # Local workers import this checkout even when it is not installed. On a cluster the
+            # code comes with `ray job submit --working-dir` or the image, and a runtime_env
+            # here would replace the job's.
+            project_root = str(Path(__file__).resolve().parent.parent)
+            kwargs["runtime_env"] = {"env_vars": {"PYTHONPATH": os.pathsep.join(
+                [project_root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}}
         ray.init(address=address or None, **kwargs)
     task = ray.remote(num_cpus=ray_cfg.get("cpus_per_task", 1), max_retries=int(ray_cfg.get("max_retries", 3)))(run_group)
     pending = {task.remote(cfg, g, out_dir): g for g in groups}
