@@ -12,7 +12,7 @@ GENERATORS = {"kubric": write_sample_dataset}
 def ensure_builtin_sample(name: str, sample_cfg: dict) -> Path:
     """Write the built-in sample of `name` to sample_cfg["dir"] unless it is there already."""
     if name not in GENERATORS:
-        raise ValueError(f"dataset {name!r} has no built-in sample; set dataset.root")
+        raise SystemExit(f"dataset={name} has no built-in sample: set dataset.root=<the dataset as released>")
     root = Path(sample_cfg["dir"])
     params = {k: v for k, v in sample_cfg.items() if k != "dir"}
     marker = root / "SAMPLE.json"

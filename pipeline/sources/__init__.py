@@ -16,7 +16,16 @@ def _kubric(cfg):
                         splits=ds.get("splits"))
 
 
-SOURCES = {"kubric": _kubric}
+def _movi_f(cfg):
+    from .kubric import KubricOptions
+    from .movi_f import MoviFSource
+
+    ds = cfg["dataset"]
+    return MoviFSource(ds["root"], KubricOptions.from_config({**ds, "resolution": cfg["resolution"]}),
+                       config=ds.get("config", "512x512"), version=ds.get("version"), splits=ds.get("splits"))
+
+
+SOURCES = {"kubric": _kubric, "movi_f": _movi_f}
 
 
 def build_source(cfg: dict):
