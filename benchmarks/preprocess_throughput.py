@@ -40,7 +40,7 @@ def main() -> None:
     write_sample_dataset(tmp / "warm" / "train", num_scenes=1, seed=999)
     rates = {}
     for workers in (1, 2):
-        ray.init(num_cpus=workers, include_dashboard=False, object_store_memory=300 * 2**20, log_to_driver=False)
+        ray.init(address="local", num_cpus=workers, include_dashboard=False, object_store_memory=300 * 2**20, log_to_driver=False)
         run_job(config(tmp / "warm", tmp / f"warm{workers}", workers, args.long_side))
         start = time.perf_counter()
         result = run_job(config(tmp / "raw", tmp / f"out{workers}", workers, args.long_side))

@@ -208,7 +208,8 @@ def _run_ray(cfg, groups, out_dir, on_done):
             project_root = str(Path(__file__).resolve().parent.parent)
             kwargs["runtime_env"] = {"env_vars": {"PYTHONPATH": os.pathsep.join(
                 [project_root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}}
-        ray.init(address=address or None, **kwargs)
+        # "local" always starts a fresh local Ray (None would join any `ray start` cluster on this host).
+        ray.init(address=address or "local", **kwargs)
     task = ray.remote(num_cpus=ray_cfg.get("cpus_per_task", 1), max_retries=int(ray_cfg.get("max_retries", 3)))(run_group)
     pending = {task.remote(cfg, g, out_dir): g for g in groups}
     while pending:

@@ -1,0 +1,22 @@
+# Stereo4D as released (dataset-formats.md §2): <root>/npz/[<split>/]<name>.npz and the rectified
+# left eye that the official rectify.py writes, <root>/processed/<name>/<name>-left_rectified.mp4
+# (or a folder <name>-left_rectified/ of frame images). There is no built-in sample: root is required.
+name: stereo4d
+root: null
+splits: null                    # e.g. [train]; null = every split found (npz/<split>/, else default_split)
+default_split: train            # split of npz files directly under npz/
+hfov_deg: 60.0                  # rectify.py's crop: fx = fy = W/2 / tan(hfov/2), principal point (W/2-0.5, H/2-0.5)
+window:
+  window_length: 48             # frames per sample; the loader draws 12-24-frame clips with strides inside
+  window_stride: null           # source frames between window starts; null = window_length * frame_stride (no overlap)
+  frame_stride: 1
+  min_window_frames: 12         # a clip shorter than one window gives one window if it has this many frames
+filters:
+  min_valid_points: 10000       # paper §4.2: keep windows with MORE than this many valid points
+                                # (tracks observed and inside the image at the window's first frame)
+  min_track_length: 2           # frames of the window a track must be observed in
+  min_motion: 0.0               # least fraction of tracks moving more than motion_threshold (0 = off)
+  motion_threshold: 0.01        # of the mean track distance
+  max_tracks: null              # cap on stored tracks per sample (evenly spaced); null = all
+alignment:
+  mode: pose                    # no dense depth: the released camera2world is used as is

@@ -1,0 +1,213 @@
+"""Stereo4D as released: per-clip `.npz` annotations plus the rectified left-eye video.
+
+Layout under `dataset.root` (the official `rectify.py` defaults):
+  npz/<name>.npz or npz/<split>/<name>.npz
+  processed/<name>/<name>-left_rectified.mp4   (or a folder `<name>-left_rectified/` of frame images)
+
+Conventions converted here, once: `camera2world` (T,3,4) is already OpenCV camera-to-world of the
+rectified left camera (padded to 4x4); intrinsics come from the 60 deg horizontal FoV and the
+video's own size, fx = fy = W/2 / tan(hfov/2), with jaxcam's principal point (W/2, H/2) moved
+half a pixel to OpenCV pixel centres (W/2 - 0.5, H/2 - 0.5). Tracks are the ragged encoding
+(`track_lengths` per track, then `track_indices` / `track_coordinates` per observation, world
+metres); a track is valid and visible exactly where it was observed. No depth is released: the
+samples carry the sparse depth the tracks give (`meta["depth_kind"] = "sparse"`).
+"""
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from ..image_files import ImageReadError, read_image
+from ..shards import Sample
+from ..windows import TrackScene, TrackWindow, WindowOptions, iter_window_samples
+from .base import SceneError, SceneRef
+
+REQUIRED = ("timestamps", "camera2world", "track_lengths", "track_indices", "track_coordinates")
+FRAME_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def load_npz(path: Path) -> dict[str, np.ndarray]:
+    """The clip's arrays, checked for the keys, shapes and values the conversion relies on."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise SceneError(f"{path.name}: unreadable npz ({exc})") from exc
+    missing = [k for k in REQUIRED if k not in arrays]
+    if missing:
+        raise SceneError(f"{path.name}: missing key(s) {missing}")
+    t = arrays["timestamps"].shape[0] if arrays["timestamps"].ndim == 1 else -1
+    if t <= 0:
+        raise SceneError(f"timestamps has shape {arrays['timestamps'].shape}, expected (T,) with T > 0")
+    if arrays["camera2world"].shape != (t, 3, 4):
+        raise SceneError(f"camera2world has shape {arrays['camera2world'].shape}, expected ({t}, 3, 4)")
+    lengths, indices, coords = (arrays[k] for k in ("track_lengths", "track_indices", "track_coordinates"))
+    if lengths.ndim != 1 or indices.ndim != 1 or coords.ndim != 2 or coords.shape[1] != 3:
+        raise SceneError(f"ragged tracks have shapes {lengths.shape}, {indices.shape}, {coords.shape}; "
+                         "expected (N,), (L,), (L,3)")
+    if (lengths < 0).any() or int(lengths.sum()) != indices.shape[0] or indices.shape[0] != coords.shape[0]:
+        raise SceneError(f"track_lengths sum to {int(lengths.sum())} but there are {indices.shape[0]} indices "
+                         f"and {coords.shape[0]} coordinates")
+    if indices.size and (indices.min() < 0 or indices.max() >= t):
+        raise SceneError(f"track_indices range {int(indices.min())}..{int(indices.max())} outside 0..{t - 1}")
+    for key in ("camera2world", "track_coordinates", "timestamps"):
+        bad = ~np.isfinite(arrays[key].astype(np.float64))
+        if bad.any():
+            raise SceneError(f"{key} has {int(bad.sum())} non-finite values")
+    if t > 1 and (np.diff(arrays["timestamps"].astype(np.float64)) <= 0).any():
+        raise SceneError("timestamps are not strictly increasing")
+    return arrays
+
+
+class VideoFrames:
+    """Frames of the rectified video in increasing order, decoded once each.
+
+    Windows ask for ascending frame indices; frames before the current window's first one are
+    dropped, so memory holds about one window of source frames whatever the clip length."""
+
+    def __init__(self, path: Path, expected: int):
+        self.path = path
+        self.expected = expected
+        self._cache: dict[int, np.ndarray] = {}
+        self._next = 0
+        if path.is_dir():
+            self._files = sorted(p for p in path.iterdir() if p.suffix.lower() in FRAME_SUFFIXES)
+            self._capture = None
+            count = len(self._files)
+            if not count:
+                raise SceneError(f"{path.name}: no frame images")
+            self.hw = read_image(self._files[0]).shape[:2]
+        else:
+            self._files = None
+            self._capture = cv2.VideoCapture(str(path))
+            if not self._capture.isOpened():
+                raise SceneError(f"{path.name}: cannot be opened as a video")
+            count = int(self._capture.get(cv2.CAP_PROP_FRAME_COUNT))
+            self.hw = (int(self._capture.get(cv2.CAP_PROP_FRAME_HEIGHT)), int(self._capture.get(cv2.CAP_PROP_FRAME_WIDTH)))
+            if min(self.hw) <= 0:
+                raise SceneError(f"{path.name}: the video reports no frame size")
+        if count != expected:  # rectify.py writes exactly one frame per timestamp
+            raise SceneError(f"{path.name} has {count} frames but the npz has {expected} timestamps")
+
+    def _decode_next(self) -> np.ndarray:
+        i = self._next
+        if self._files is not None:
+            try:
+                frame = read_image(self._files[i], np.uint8, 3)
+            except ImageReadError as exc:
+                raise SceneError(str(exc)) from exc
+        else:
+            ok, bgr = self._capture.read()
+            if not ok:
+                raise SceneError(f"{self.path.name}: decoding stopped at frame {i} of {self.expected} (truncated?)")
+            frame = np.ascontiguousarray(bgr[..., ::-1])
+        if frame.shape[:2] != tuple(self.hw):
+            raise SceneError(f"{self.path.name}: frame {i} is {frame.shape[1]}x{frame.shape[0]}, frame 0 is "
+                             f"{self.hw[1]}x{self.hw[0]}")
+        self._next += 1
+        return frame
+
+    def __call__(self, frames: np.ndarray) -> np.ndarray:
+        first = int(frames[0])
+        for k in [k for k in self._cache if k < first]:
+            del self._cache[k]
+        if first < self._next and first not in self._cache:
+            raise SceneError("frames were requested out of order")  # windows are planned ascending
+        while self._next <= int(frames[-1]):
+            i = self._next
+            frame = self._decode_next()
+            if i >= first:
+                self._cache[i] = frame
+        return np.stack([self._cache[int(f)] for f in frames])
+
+    def close(self) -> None:
+        if self._capture is not None:
+            self._capture.release()
+
+
+class RaggedTracks:
+    """Per-window dense tracks from the ragged encoding, without densifying the whole clip."""
+
+    def __init__(self, arrays: dict, num_frames: int):
+        lengths = arrays["track_lengths"].astype(np.int64)
+        self.track_of = np.repeat(np.arange(lengths.size), lengths)
+        self.frame_of = arrays["track_indices"].astype(np.int64)
+        self.coords = arrays["track_coordinates"].astype(np.float64)
+        self.num_frames = num_frames
+
+    def __call__(self, frames: np.ndarray) -> TrackWindow:
+        row = np.full(self.num_frames, -1)
+        row[frames] = np.arange(len(frames))
+        obs = row[self.frame_of] >= 0
+        tracks, inverse = np.unique(self.track_of[obs], return_inverse=True)  # tracks seen in this window
+        xyz = np.zeros((len(frames), tracks.size, 3))
+        observed = np.zeros((len(frames), tracks.size), bool)
+        xyz[row[self.frame_of[obs]], inverse] = self.coords[obs]
+        observed[row[self.frame_of[obs]], inverse] = True
+        return TrackWindow(xyz=xyz, valid=observed, vis=observed.copy())
+
+
+class Stereo4DSource:
+    """`dataset=stereo4d`."""
+
+    name = "stereo4d"
+
+    def __init__(self, root: str | Path, options: WindowOptions, splits: list[str] | None = None,
+                 hfov_deg: float = 60.0, default_split: str = "train"):
+        self.root = Path(root)
+        self.options = options
+        self.splits = splits
+        self.hfov_deg = hfov_deg
+        self.default_split = default_split
+
+    def list_scenes(self) -> list[SceneRef]:
+        npz_root = self.root / "npz"
+        if not npz_root.is_dir():
+            raise FileNotFoundError(f"{npz_root} is not a folder (expected npz/<name>.npz or npz/<split>/<name>.npz)")
+        refs = []
+        for path in sorted(npz_root.rglob("*.npz")):
+            rel = path.relative_to(npz_root).parts
+            split = rel[0] if len(rel) > 1 else self.default_split
+            refs.append(SceneRef(path.stem, split, str(path)))
+        return [r for r in refs if not self.splits or r.split in self.splits]
+
+    def video_path(self, name: str) -> Path:
+        folder = self.root / "processed" / name
+        mp4 = folder / f"{name}-left_rectified.mp4"
+        frames = folder / f"{name}-left_rectified"
+        if mp4.exists():
+            return mp4
+        if frames.is_dir():
+            return frames
+        raise SceneError(f"no rectified left video: neither {mp4.relative_to(self.root)} nor "
+                         f"{frames.relative_to(self.root)}/ exists (run rectify.py)")
+
+    def read_scene(self, ref: SceneRef) -> tuple[TrackScene, VideoFrames]:
+        arrays = load_npz(Path(ref.location))
+        t = arrays["timestamps"].shape[0]
+        video = VideoFrames(self.video_path(ref.scene_id), t)
+        h, w = video.hw
+        f = w * 0.5 / np.tan(np.radians(self.hfov_deg) / 2)
+        k = np.array([[f, 0.0, w / 2 - 0.5], [0.0, f, h / 2 - 0.5], [0.0, 0.0, 1.0]])
+        c2w = np.tile(np.eye(4), (t, 1, 1))
+        c2w[:, :3, :] = arrays["camera2world"].astype(np.float64)
+        extra = {"depth_kind": "sparse", "source": {
+            "video_id": str(arrays["video_id"]) if "video_id" in arrays else None,
+            "hfov_deg": self.hfov_deg, "video": video.path.name,
+            "fov_bounds": arrays["fov_bounds"].tolist() if "fov_bounds" in arrays else None}}
+        scene = TrackScene(dataset=self.name, scene_id=ref.scene_id, split=ref.split, num_frames=t,
+                           source_hw=(h, w), intrinsics=np.repeat(k[None], t, 0), cam2world=c2w,
+                           load_rgb=video, load_depth=None, load_tracks=RaggedTracks(arrays, t),
+                           frame_ids=[int(x) for x in arrays["timestamps"]], extra_meta=extra)
+        return scene, video
+
+    def convert(self, ref: SceneRef) -> Iterator[Sample]:
+        scene, video = self.read_scene(ref)
+        try:
+            yield from iter_window_samples(scene, self.options)
+        finally:
+            video.close()

@@ -1,0 +1,374 @@
+"""Windowed sparse-track samples: shared by every reader with cameras, depth and world tracks.
+
+A reader converts its dataset's conventions once into a `TrackScene` (OpenCV cameras as
+cam2world in the dataset's own world, pixel-centre intrinsics, planar z, world tracks) and hands it
+to `iter_window_samples`, which does everything else the same way for every dataset:
+
+1. cut the scene into windows of `window_length` frames taken every `frame_stride` source frames,
+   one window starting every `window_stride` source frames (overlap when the stride is shorter
+   than the window's span);
+2. select the tracks of each window: observed, visible, in front of and inside camera 0 at the
+   window's first frame (a sample stores each track's frame-0 pixel), and observed in at least
+   `min_track_length` frames of the window;
+3. filter windows: more than `min_valid_points` selected tracks (the paper's density filter),
+   at least `min_motion` of them moving by more than `motion_threshold` (relative to the mean track
+   distance); a scene whose windows are all filtered raises `SceneFiltered` with the counts, else
+   every written sample carries the scene's window summary in `meta["scene_windows"]`;
+4. re-anchor the world to the window's first camera (cam2world[0] = I exactly), or to a Procrustes
+   fit of world tracks onto frame-0 depth (`alignment.mode = fit`, for datasets whose poses are not
+   trusted); with dense depth, `mode = check` fits anyway and fails the scene when the fit and the
+   stored first camera disagree (a convention error shows up here, not as silent garbage);
+5. resize to `long_side` (multiples of `multiple`): RGB area/cubic, dense depth nearest, intrinsics
+   and track pixels through the same `PixelMap`;
+6. normalise the scale so the mean distance of the window's valid 3D points to the origin is 1:
+   the dense depth points when the dataset has depth; otherwise the valid track observations,
+   which are also the points of the sparse depth maps written for such datasets
+   (`meta["depth_kind"] = "sparse"`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Callable, Iterator
+
+import numpy as np
+
+from . import geometry as geo
+from .shards import Sample
+from .sources.base import SceneError, SceneFiltered, sanitise_key
+
+
+# --------------------------------------------------------------------------- options
+
+
+@dataclass
+class AlignmentOptions:
+    mode: str = "check"  # check | fit | pose (see the module docstring)
+    max_rms_residual: float = 0.02  # fit residual, relative to the mean depth of the fitted points
+    max_rotation_deg: float = 1.0  # fitted vs stored first camera
+    max_translation: float = 0.02  # same, relative to the mean depth of the fitted points
+    min_points: int = 50  # fewer depth-backed frame-0 tracks: no fit, the stored camera is used
+
+    def __post_init__(self):
+        if self.mode not in ("check", "fit", "pose"):
+            raise ValueError(f"alignment.mode must be check, fit or pose, got {self.mode!r}")
+
+
+@dataclass
+class WindowOptions:
+    long_side: int = 518
+    multiple: int = 14
+    window_length: int | None = 48  # frames per window; None = the whole scene in one window
+    window_stride: int | None = None  # source frames between window starts; None = no overlap
+    frame_stride: int = 1  # source frames between consecutive frames of a window
+    min_window_frames: int = 2  # a scene shorter than one window gives one short window of at least this
+    min_valid_points: int = 0  # keep windows with MORE than this many selected tracks
+    min_track_length: int = 1  # frames of the window a track must be observed in
+    min_motion: float = 0.0  # least fraction of selected tracks that move (0 = off)
+    motion_threshold: float = 0.01  # a track moves if its max displacement / mean track distance exceeds this
+    max_tracks: int | None = None  # cap on stored tracks per window (evenly spaced subset); None = all
+    max_reprojection_px: float = 2.0  # median |stored 2D - projected 3D| at frame 0, where 2D is given
+    alignment: AlignmentOptions = field(default_factory=AlignmentOptions)
+
+    @classmethod
+    def from_config(cls, cfg: dict, **defaults) -> "WindowOptions":
+        """From a dataset config section with `resolution` merged in (as the readers' factories do)."""
+        res = cfg.get("resolution") or {}
+        window = cfg.get("window") or {}
+        filters = cfg.get("filters") or {}
+        names = {f.name for f in fields(cls)} - {"alignment", "long_side", "multiple"}
+        values = dict(defaults)
+        for section in (window, filters):
+            values.update({k: v for k, v in section.items() if k in names})
+        unknown = (set(window) | set(filters)) - names
+        if unknown:
+            raise ValueError(f"unknown window/filter settings {sorted(unknown)}; known: {sorted(names)}")
+        align = {**(defaults.get("alignment") or {}), **(cfg.get("alignment") or {})}
+        values["alignment"] = AlignmentOptions(**align)
+        return cls(long_side=res.get("long_side", 518), multiple=res.get("multiple", 14), **values)
+
+    def __post_init__(self):
+        if isinstance(self.alignment, dict):
+            self.alignment = AlignmentOptions(**self.alignment)
+        if self.frame_stride < 1 or (self.window_length is not None and self.window_length < 1):
+            raise ValueError("frame_stride and window_length must be positive")
+        if self.window_stride is not None and self.window_stride < 1:
+            raise ValueError("window_stride must be positive")
+
+
+# --------------------------------------------------------------------------- what a reader provides
+
+
+@dataclass
+class TrackWindow:
+    """A window's tracks in the scene's own world: (S,N,3) positions, (S,N) flags.
+
+    `uv`, when the dataset stores 2D tracks, is (S,N,2) in source pixels (OpenCV pixel centres);
+    it is only used to check the cameras (the stored pixels are re-derived from the 3D tracks so
+    that they agree exactly with the stored cameras)."""
+
+    xyz: np.ndarray
+    valid: np.ndarray
+    vis: np.ndarray
+    uv: np.ndarray | None = None
+
+
+@dataclass
+class TrackScene:
+    """One scene after its reader's convention conversion (design.md conventions, source world)."""
+
+    dataset: str
+    scene_id: str
+    split: str
+    num_frames: int
+    source_hw: tuple[int, int]
+    intrinsics: np.ndarray  # (T,3,3) pixels, OpenCV pixel centres
+    cam2world: np.ndarray  # (T,4,4) OpenCV camera -> the dataset's world
+    load_rgb: Callable[[np.ndarray], np.ndarray]  # frame indices -> (S,H,W,3) uint8
+    load_depth: Callable[[np.ndarray], np.ndarray] | None = None  # -> (S,H,W) planar z, 0 = invalid
+    load_tracks: Callable[[np.ndarray], TrackWindow] | None = None  # None: motion "none"
+    frame_ids: list | None = None  # the dataset's own frame ids (timestamps, numbers) for meta
+    extra_meta: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- planning
+
+
+def plan_windows(num_frames: int, opts: WindowOptions) -> list[np.ndarray]:
+    """Source frame indices of each window, in order."""
+    step = opts.frame_stride
+    available = (num_frames - 1) // step + 1 if num_frames > 0 else 0
+    length = available if opts.window_length is None else opts.window_length
+    if available < length:  # shorter than one window: one short window, or nothing
+        return [np.arange(available) * step] if available >= opts.min_window_frames else []
+    span = (length - 1) * step + 1
+    stride = opts.window_stride or length * step
+    return [start + np.arange(length) * step for start in range(0, num_frames - span + 1, stride)]
+
+
+@dataclass
+class _Selection:
+    """The tracks of one window that a sample keeps, plus its filter numbers."""
+
+    keep: np.ndarray  # (N,) bool over the window's tracks
+    counts: dict
+    reason: str | None  # why the window is filtered, None when kept
+
+
+def _select_tracks(tw: TrackWindow, k0: np.ndarray, c2w0: np.ndarray, hw: tuple[int, int],
+                   opts: WindowOptions) -> _Selection:
+    xyz = apply_w2c(c2w0, tw.xyz)
+    valid = tw.valid & np.isfinite(xyz).all(-1)
+    vis = tw.vis & valid
+    uv0, z0 = geo.project(np.where(valid[0][:, None], xyz[0], 0.0), k0)
+    h, w = hw
+    inside = (z0 > 0) & (uv0[:, 0] >= -0.5) & (uv0[:, 0] < w - 0.5) & (uv0[:, 1] >= -0.5) & (uv0[:, 1] < h - 0.5)
+    at_first = valid[0] & vis[0] & inside
+    long_enough = valid.sum(0) >= opts.min_track_length
+    keep = at_first & long_enough
+    n_keep = int(keep.sum())
+    counts = {"tracks": int(xyz.shape[1]), "tracks_at_first_frame": int(at_first.sum()),
+              "tracks_too_short": int((at_first & ~long_enough).sum()), "valid_points": n_keep}
+    reason = None
+    if n_keep <= opts.min_valid_points:
+        reason = (f"{n_keep} valid points (tracks visible in the first frame, observed in >= "
+                  f"{opts.min_track_length} frames) <= min_valid_points {opts.min_valid_points}")
+    elif opts.min_motion > 0:
+        pts = xyz[:, keep]
+        ok = valid[:, keep]
+        ref = float(np.linalg.norm(pts[ok], axis=-1).mean())
+        disp = np.where(ok, np.linalg.norm(pts - pts[:1], axis=-1), 0.0).max(0)
+        fraction = float((disp > opts.motion_threshold * ref).mean())
+        counts["moving_fraction"] = fraction
+        if fraction < opts.min_motion:
+            reason = f"moving fraction {fraction:.3g} < min_motion {opts.min_motion}"
+    if reason is None and tw.uv is not None and n_keep:
+        stored = tw.uv[0, keep]
+        finite = np.isfinite(stored).all(-1)
+        if finite.any():
+            error = float(np.median(np.linalg.norm(stored[finite] - uv0[keep][finite], axis=-1)))
+            counts["median_reprojection_px"] = error
+            if not error <= opts.max_reprojection_px:
+                raise SceneError(f"stored 2D tracks are {error:.3g} px (median) from the 3D tracks projected with "
+                                 f"the stored camera, more than {opts.max_reprojection_px} (pose direction or "
+                                 "intrinsics convention?)")
+    return _Selection(keep, counts, reason)
+
+
+def apply_w2c(c2w0: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return geo.apply_se3(geo.invert_se3(c2w0), points)
+
+
+# --------------------------------------------------------------------------- building samples
+
+
+def _evenly(mask: np.ndarray, cap: int | None) -> np.ndarray:
+    idx = np.flatnonzero(mask)
+    if cap is not None and idx.size > cap:
+        idx = idx[np.linspace(0, idx.size - 1, cap).round().astype(np.int64)]
+    return idx
+
+
+def sparse_depth(points: np.ndarray, valid: np.ndarray, intrinsics: np.ndarray, cam2world: np.ndarray,
+                 hw: tuple[int, int]) -> np.ndarray:
+    """(S,H,W) planar z of the valid (S,N,3) world points splatted at their nearest pixel (nearest
+    surface wins, 0 elsewhere): the depth a track-only dataset gives."""
+    h, w = hw
+    out = np.full((points.shape[0], h * w), np.inf)
+    for t in range(points.shape[0]):
+        uv, z = geo.world_to_pixels(points[t][valid[t]], cam2world[t], intrinsics[t])
+        col, row = np.floor(uv[:, 0] + 0.5).astype(np.int64), np.floor(uv[:, 1] + 0.5).astype(np.int64)
+        ok = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        np.minimum.at(out[t], row[ok] * w + col[ok], z[ok])
+    out[~np.isfinite(out)] = 0.0
+    return out.reshape(-1, h, w).astype(np.float32)
+
+
+def _first_frame_fit(tw_xyz0: np.ndarray, uv0: np.ndarray, depth0: np.ndarray, k0: np.ndarray,
+                     c2w0: np.ndarray, opts: AlignmentOptions) -> tuple[np.ndarray | None, dict]:
+    """Procrustes of frame-0 world tracks onto the frame-0 depth at their pixels."""
+    h, w = depth0.shape
+    col = np.clip(np.floor(uv0[:, 0] + 0.5).astype(np.int64), 0, w - 1)
+    row = np.clip(np.floor(uv0[:, 1] + 0.5).astype(np.int64), 0, h - 1)
+    z = depth0[row, col].astype(np.float64)
+    ok = z > 0
+    if ok.sum() < opts.min_points:
+        return None, {"method": "stored_camera", "num_points": int(ok.sum()),
+                      "reason": f"fewer than {opts.min_points} depth-backed tracks at frame 0"}
+    rays = np.concatenate([uv0[ok], np.ones((int(ok.sum()), 1))], 1) @ np.linalg.inv(k0).T
+    cam_pts = rays * z[ok, None]
+    fit = geo.fit_first_frame_alignment(tw_xyz0[ok], cam_pts)
+    ref = float(np.linalg.norm(cam_pts, axis=1).mean())
+    rot, trans = geo.pose_disagreement(fit.world_to_camera, c2w0)
+    info = fit.report(ref) | {"camera_rotation_disagreement_deg": rot, "camera_translation_disagreement": trans / ref}
+    if info["rms_residual"] > opts.max_rms_residual:
+        raise SceneError(f"Procrustes residual {info['rms_residual']:.3g} of the depth exceeds {opts.max_rms_residual}: "
+                         "world tracks and frame-0 depth disagree (depth units or kind, or camera axes?)")
+    if opts.mode == "check" and (rot > opts.max_rotation_deg or trans / ref > opts.max_translation):
+        raise SceneError(f"tracks fitted onto the frame-0 depth put the first camera {rot:.3g} deg and "
+                         f"{trans / ref:.3g} of the depth away from the stored camera (pose direction or axes?)")
+    return fit.world_to_camera, info
+
+
+def build_window_sample(scene: TrackScene, frames: np.ndarray, opts: WindowOptions,
+                        tracks: TrackWindow | None, selection: _Selection | None, window_index: int) -> Sample:
+    src_hw = scene.source_hw
+    k_src = scene.intrinsics[frames].astype(np.float64)
+    c2w_src = scene.cam2world[frames].astype(np.float64)
+    depth_src = scene.load_depth(frames) if scene.load_depth is not None else None
+    if depth_src is not None and depth_src.shape != (len(frames),) + tuple(src_hw):
+        raise SceneError(f"depth frames are {depth_src.shape[1:]}, images are {tuple(src_hw)}")
+    rgb_src = scene.load_rgb(frames)
+    if rgb_src.shape != (len(frames),) + tuple(src_hw) + (3,):
+        raise SceneError(f"RGB frames are {rgb_src.shape[1:3]}, the scene says {tuple(src_hw)}")
+
+    # Tracks kept by the selection (and the optional cap), still in the source world.
+    idx = _evenly(selection.keep, opts.max_tracks) if selection is not None else np.zeros(0, np.int64)
+    world_to_cam0 = geo.invert_se3(c2w_src[0])
+    alignment: dict = {"method": "stored_camera"}
+    if tracks is not None and depth_src is not None and opts.alignment.mode != "pose" and idx.size:
+        uv0, _ = geo.world_to_pixels(tracks.xyz[0, idx], c2w_src[0], k_src[0])
+        fitted, alignment = _first_frame_fit(tracks.xyz[0, idx].astype(np.float64), uv0, depth_src[0], k_src[0],
+                                             c2w_src[0], opts.alignment)
+        if fitted is not None and opts.alignment.mode == "fit":
+            world_to_cam0 = fitted
+            alignment["method"] = "procrustes"
+    cam2world = world_to_cam0[None] @ c2w_src
+    cam2world[0] = np.eye(4)  # exactly, not up to round-off
+
+    dst_hw = geo.target_size(*src_hw, opts.long_side, opts.multiple)
+    pixel_map = geo.resize_map(src_hw, dst_hw)
+    intrinsics = np.stack([pixel_map.apply_to_intrinsics(k) for k in k_src])
+    rgb = np.stack([geo.resize_rgb(f, dst_hw) for f in rgb_src])
+
+    sample_tracks: dict[str, np.ndarray] = {}
+    if tracks is not None:
+        xyz = geo.apply_se3(world_to_cam0, tracks.xyz[:, idx].astype(np.float64))
+        valid = tracks.valid[:, idx] & np.isfinite(xyz).all(-1)
+        vis = tracks.vis[:, idx] & valid
+        xyz = np.where(valid[..., None], xyz, 0.0)  # invalid positions are 0, never NaN
+        uv, _ = geo.project(xyz[0], intrinsics[0])
+        sample_tracks = {"track_uv": uv, "track_xyz": xyz, "track_valid": valid, "track_vis": vis}
+
+    if depth_src is not None:
+        depth = geo.resize_nearest(depth_src, pixel_map, dst_hw, row_axis=1).astype(np.float64)
+        depth_kind, scale_source = "dense", "depth"
+        scale = geo.normalise_depth_scene(depth, intrinsics, cam2world) if (depth > 0).any() else None
+    elif tracks is not None:
+        # Every valid observation of the window (not only the kept tracks) gives depth.
+        all_xyz = geo.apply_se3(world_to_cam0, tracks.xyz.astype(np.float64))
+        all_valid = tracks.valid & np.isfinite(all_xyz).all(-1)
+        depth = sparse_depth(np.where(all_valid[..., None], all_xyz, 0.0), all_valid, intrinsics, cam2world, dst_hw)
+        depth_kind, scale_source = "sparse", "track_points"
+        scale = geo.mean_point_distance(all_xyz, all_valid) if all_valid.any() else None
+    else:
+        depth = np.zeros((len(frames),) + dst_hw)
+        depth_kind, scale_source = "none", "none"
+        scale = None
+    if scale is None or not np.isfinite(scale) or scale <= 0:
+        scale, scale_source = 1.0, "none"  # no 3D points at all: metric units are kept
+    depth = depth / scale
+    cam2world[:, :3, 3] /= scale
+    if sample_tracks:
+        sample_tracks["track_xyz"] = sample_tracks["track_xyz"] / scale
+    world_from_source = geo.scale_transform(scale) @ world_to_cam0
+
+    start = int(frames[0])
+    meta = {
+        "dataset": scene.dataset, "scene_id": scene.scene_id, "split": scene.split,
+        "frame_indices": [int(f) for f in frames], "source_hw": [int(src_hw[0]), int(src_hw[1])],
+        "scale_factor": float(scale), "scale_source": scale_source,
+        "world_from_source": world_from_source.tolist(),
+        "motion": "sparse_tracks" if tracks is not None else "none",
+        "pixel_map": pixel_map.as_dict(), "depth_kind": depth_kind, "alignment": alignment,
+        "window": {"index": window_index, "start": start, "length": int(len(frames)),
+                   "frame_stride": opts.frame_stride, "window_stride": opts.window_stride},
+    }
+    if selection is not None:
+        meta["track_counts"] = dict(selection.counts, stored=int(idx.size))
+    if scene.frame_ids is not None:
+        meta["source_frame_ids"] = [scene.frame_ids[int(f)] for f in frames]
+    meta.update(scene.extra_meta)
+    key = sanitise_key(f"{scene.dataset}_{scene.split}_{scene.scene_id}_{start:03d}")
+    return Sample(key=key, meta=meta, rgb=rgb, depth=depth.astype(np.float32), intrinsics=intrinsics,
+                  cam2world=cam2world, tracks=sample_tracks)
+
+
+def iter_window_samples(scene: TrackScene, opts: WindowOptions) -> Iterator[Sample]:
+    """The samples of one scene, window by window; raises SceneFiltered when no window passes.
+
+    The filters need only the tracks, so they run for every window before any image is decoded;
+    that is also how each written sample knows how many windows of its scene were filtered."""
+    if scene.intrinsics.shape != (scene.num_frames, 3, 3) or scene.cam2world.shape != (scene.num_frames, 4, 4):
+        raise SceneError(f"cameras are {scene.intrinsics.shape} / {scene.cam2world.shape} for {scene.num_frames} frames")
+    for name, arr in (("intrinsics", scene.intrinsics), ("camera poses", scene.cam2world)):
+        if not np.isfinite(arr).all():
+            raise SceneError(f"{name} have {int((~np.isfinite(arr)).sum())} non-finite values")
+    windows = plan_windows(scene.num_frames, opts)
+    if not windows:
+        raise SceneFiltered(f"{scene.num_frames} frames at frame stride {opts.frame_stride} give fewer than "
+                            f"min_window_frames {opts.min_window_frames}")
+    # Only the selections are kept between the passes: a window's tracks are loaded again when its
+    # sample is built, so memory holds one window's tracks at a time.
+    plan: list[tuple[int, np.ndarray, _Selection | None]] = []
+    filtered: list[dict] = []
+    for i, frames in enumerate(windows):
+        selection = None
+        if scene.load_tracks is not None:
+            tracks = scene.load_tracks(frames)
+            selection = _select_tracks(tracks, scene.intrinsics[frames[0]], scene.cam2world[frames[0]],
+                                       scene.source_hw, opts)
+            if selection.reason is not None:
+                filtered.append({"window": i, "start": int(frames[0]), "reason": selection.reason,
+                                 **selection.counts})
+                continue
+        plan.append((i, frames, selection))
+    if not plan:
+        reasons = "; ".join(f"window {f['window']} (frame {f['start']}): {f['reason']}" for f in filtered[:3])
+        more = f"; and {len(filtered) - 3} more" if len(filtered) > 3 else ""
+        raise SceneFiltered(f"all {len(windows)} windows filtered: {reasons}{more}")
+    summary = {"total": len(windows), "written": len(plan), "filtered": len(filtered), "filtered_windows": filtered}
+    for i, frames, selection in plan:
+        tracks = scene.load_tracks(frames) if scene.load_tracks is not None else None
+        sample = build_window_sample(scene, frames, opts, tracks, selection, i)
+        sample.meta["scene_windows"] = summary
+        yield sample
