@@ -23,6 +23,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from pipeline.geometry import umeyama
+
 from ._array import as_numpy
 
 
@@ -84,21 +86,6 @@ def pose_auc(pred_cam2world, gt_cam2world, thresholds=(3, 30)) -> dict:
     return out
 
 
-def umeyama_sim3(src: np.ndarray, dst: np.ndarray):
-    """Least-squares (s, R, t) with dst ~ s R src + t (Umeyama 1991, reflection-corrected)."""
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    a, b = src - mu_s, dst - mu_d
-    cov = b.T @ a / src.shape[0]
-    u, sv, vt = np.linalg.svd(cov)
-    d = np.ones(3)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0:
-        d[-1] = -1.0
-    rot = u @ np.diag(d) @ vt
-    var = np.mean(np.sum(a**2, axis=1))
-    s = np.sum(sv * d) / var
-    return float(s), rot, mu_d - s * rot @ mu_s
-
-
 def ate_rpe(pred_cam2world, gt_cam2world) -> dict:
     """ATE (RMSE of Sim(3)-aligned camera centres) and RPE (delta = 1 frame, RMSE).
 
@@ -108,7 +95,8 @@ def ate_rpe(pred_cam2world, gt_cam2world) -> dict:
     g = as_numpy(gt_cam2world, np.float64)
     if p.shape != g.shape or p.shape[0] < 3:
         raise ValueError("need matching trajectories of at least 3 poses")
-    s, r, t = umeyama_sim3(p[:, :3, 3], g[:, :3, 3])
+    fit = umeyama(p[:, :3, 3], g[:, :3, 3], with_scale=True)
+    s, r, t = fit.scale, fit.rotation, fit.translation
     p[:, :3, 3] = s * p[:, :3, 3] @ r.T + t
     p[:, :3, :3] = r[None] @ p[:, :3, :3]
     ate = float(np.sqrt(np.mean(np.sum((p[:, :3, 3] - g[:, :3, 3]) ** 2, axis=1))))
