@@ -390,3 +390,305 @@ def write_mcap(path: Path, scene: FakeScene, encoding: str = "protobuf", depth: 
                                                    "data": mm.tobytes()}, stamp)
         writer.finish()
     return path
+
+
+# --------------------------------------------------------------------------- static / rigid scenes (stage III sets)
+
+SKY_Y = -1.6  # local frame: the wall ends above this height (y down), rays above it see sky
+FLOOR_Y = 1.5
+
+
+@dataclass
+class RigidScene:
+    """A driving-like scene: wall + floor (static), a yawing, translating board (instance 1), sky.
+
+    Everything in design.md's conventions; `depth` is planar z with 0 = sky; `instance` is 1 on
+    the board; `object_pose` (T,4,4) is the board's object-to-world pose."""
+
+    K: np.ndarray
+    hw: tuple[int, int]
+    c2w: np.ndarray
+    depth: np.ndarray
+    rgb: np.ndarray
+    instance: np.ndarray
+    object_pose: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        return self.c2w.shape[0]
+
+    def motion(self, t: int) -> np.ndarray:
+        """The board's world motion frame 0 -> t."""
+        return self.object_pose[t] @ geo.invert_se3(self.object_pose[0])
+
+
+def make_rigid_scene(num_frames: int = 6, hw=(60, 160), seed: int = 0, K: np.ndarray | None = None,
+                     with_object: bool = True, yaw_rate_deg: float = 4.0, sky: bool = True,
+                     camera_offset=(0.0, 0.0, 0.0)) -> RigidScene:
+    rng = np.random.default_rng(seed)
+    h, w = hw
+    if K is None:
+        K = np.array([[0.8 * w, 0, (w - 1) / 2], [0, 0.8 * w, (h - 1) / 2], [0, 0, 1.0]])
+    phase = np.array([0.3, 1.7, 4.1]) + rng.uniform(0, 0, 3)  # fixed: both rig cameras see the same texture
+    local = np.stack([geo.se3(geo.Rotation.from_euler("y", 1.0 * t, degrees=True).as_matrix(),
+                              [0.04 * t, 0.0, 0.15 * t]) for t in range(num_frames)])
+    local = local @ geo.se3(np.eye(3), camera_offset)[None]  # a second rig camera (VKITTI2 Camera_1)
+    world_from_local = geo.se3(geo.Rotation.from_euler("zyx", [15, -40, 8], degrees=True).as_matrix(), [2.0, -0.5, 1.0])
+    c2w = world_from_local[None] @ local
+    obj_local = np.stack([geo.se3(geo.Rotation.from_euler("y", 10 + yaw_rate_deg * t, degrees=True).as_matrix(),
+                                  [-0.6 + 0.12 * t, 0.5, 4.0]) for t in range(num_frames)])
+    object_pose = world_from_local[None] @ obj_local
+    rays = geo.camera_rays(K, h, w)
+    depth = np.zeros((num_frames, h, w))
+    rgb = np.zeros((num_frames, h, w, 3), np.uint8)
+    instance = np.zeros((num_frames, h, w), np.int64)
+    for t in range(num_frames):
+        d = rays @ local[t, :3, :3].T  # local direction per unit camera z
+        o = local[t, :3, 3]
+        z_wall = (9.0 - o[2]) / d[..., 2]
+        wall_hit = o + z_wall[..., None] * d
+        z_wall = np.where(wall_hit[..., 1] >= SKY_Y if sky else True, z_wall, np.inf)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z_floor = np.where(d[..., 1] > 1e-9, (FLOOR_Y - o[1]) / d[..., 1], np.inf)
+        z_floor = np.where(z_floor > 0, z_floor, np.inf)
+        z = np.minimum(z_wall, z_floor)
+        tex_pts = o + np.where(np.isfinite(z), z, 0)[..., None] * d
+        if with_object:
+            n = obj_local[t, :3, 2]
+            c = obj_local[t, :3, 3]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                z_obj = ((c - o) @ n) / (d @ n)
+            hit = o + z_obj[..., None] * d
+            in_obj = (hit - c) @ obj_local[t, :3, :3]  # board coordinates
+            on = (z_obj > 0) & (np.abs(in_obj[..., 0]) <= 0.9) & (np.abs(in_obj[..., 1]) <= 0.6) & (z_obj < z)
+            z = np.where(on, z_obj, z)
+            tex_pts = np.where(on[..., None], in_obj + 5.0, tex_pts)
+            instance[t] = on
+        finite = np.isfinite(z)
+        depth[t] = np.where(finite, z, 0.0)
+        shade = 127 + 100 * np.sin(2.5 * tex_pts[..., [0, 1, 2]] + phase)
+        rgb[t] = np.where(finite[..., None], shade, [120, 170, 250]).astype(np.uint8)
+    return RigidScene(K, hw, c2w, depth.astype(np.float32), rgb, instance, object_pose)
+
+
+def _rows(header: str, rows: list[list[float]]) -> str:
+    return header + "\n" + "".join(" ".join(f"{v:.10g}" for v in row) + "\n" for row in rows)
+
+
+def vkitti2_pose_row(frame: int, cam: int, track: int, obj_to_cam: np.ndarray) -> list[float]:
+    """A pose.txt row from an object-to-camera pose: rotation as (ry, rx, rz) with R = Ry Rx Rz."""
+    ry, rx, rz = geo.Rotation.from_matrix(obj_to_cam[:3, :3]).as_euler("YXZ")
+    x, y, z = obj_to_cam[:3, 3]
+    alpha = ry - np.arctan2(x, z)
+    return [frame, cam, track, alpha, 1.8, 1.2, 1.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, x, y, z, ry, rx, rz]
+
+
+VKITTI2_POSE_HEADER = ("frame cameraID trackID alpha width height length world_space_X world_space_Y world_space_Z "
+                       "rotation_world_space_y rotation_world_space_x rotation_world_space_z camera_space_X "
+                       "camera_space_Y camera_space_Z rotation_camera_space_y rotation_camera_space_x "
+                       "rotation_camera_space_z")
+
+
+def write_vkitti2_raw(var_dir: Path, cams: dict[int, RigidScene], track_id: int = 4, pose: bool = True,
+                      instances: bool = True, extrinsic_override: dict | None = None) -> Path:
+    """`SceneXX/<variation>/frames/{rgb,depth,instanceSegmentation}/Camera_N/...` + the text files.
+
+    Depth: uint16 cm with 65535 for sky; extrinsic.txt: world-to-camera row-major 4x4;
+    instancegt: palette PNG of trackID + 1."""
+    from PIL import Image
+
+    ext_rows, intr_rows, pose_rows = [], [], []
+    n = next(iter(cams.values())).num_frames
+    for t in range(n):
+        for cam, sc in sorted(cams.items()):
+            w2c = geo.invert_se3(sc.c2w[t])
+            if extrinsic_override is not None:
+                w2c = extrinsic_override[cam][t]
+            ext_rows.append([t, cam] + w2c.reshape(-1).tolist())
+            intr_rows.append([t, cam, sc.K[0, 0], sc.K[1, 1], sc.K[0, 2], sc.K[1, 2]])
+            if sc.instance[t].any() or t == 0:
+                pose_rows.append(vkitti2_pose_row(t, cam, track_id, geo.invert_se3(sc.c2w[t]) @ sc.object_pose[t]))
+    for cam, sc in cams.items():
+        for kind in ("rgb", "depth", "instanceSegmentation"):
+            (var_dir / "frames" / kind / f"Camera_{cam}").mkdir(parents=True, exist_ok=True)
+        for t in range(n):
+            write_image(var_dir / "frames" / "rgb" / f"Camera_{cam}" / f"rgb_{t:05d}.jpg", sc.rgb[t], quality=98)
+            cm = np.where(sc.depth[t] > 0, np.round(sc.depth[t] * 100), 65535).astype(np.uint16)
+            write_image(var_dir / "frames" / "depth" / f"Camera_{cam}" / f"depth_{t:05d}.png", cm)
+            if instances:
+                im = Image.fromarray((sc.instance[t] * (track_id + 1)).astype(np.uint8), mode="P")
+                im.putpalette([0, 0, 0] + [200, 30, 30] * 255)
+                im.save(var_dir / "frames" / "instanceSegmentation" / f"Camera_{cam}" / f"instancegt_{t:05d}.png")
+    (var_dir / "extrinsic.txt").write_text(_rows("frame cameraID r1,1 r1,2 r1,3 t1 r2,1 r2,2 r2,3 t2 r3,1 r3,2 "
+                                                 "r3,3 t3 0 0 0 1", ext_rows))
+    (var_dir / "intrinsic.txt").write_text(_rows("frame cameraID K[0,0] K[1,1] K[0,2] K[1,2]", intr_rows))
+    if pose:
+        (var_dir / "pose.txt").write_text(_rows(VKITTI2_POSE_HEADER, pose_rows))
+    return var_dir
+
+
+def write_vkitti2_preprocessed(seq_dir: Path, sc: RigidScene) -> Path:
+    """CUT3R's package: `%05d_rgb.jpg`, `%05d_depth.png` (uint16 cm, 65535 sky), `%05d_cam.npz`."""
+    seq_dir.mkdir(parents=True, exist_ok=True)
+    for t in range(sc.num_frames):
+        write_image(seq_dir / f"{t:05d}_rgb.jpg", sc.rgb[t], quality=98)
+        write_image(seq_dir / f"{t:05d}_depth.png",
+                    np.where(sc.depth[t] > 0, np.round(sc.depth[t] * 100), 65535).astype(np.uint16))
+        np.savez(seq_dir / f"{t:05d}_cam.npz", camera_intrinsics=sc.K.astype(np.float32),
+                 camera_pose=sc.c2w[t].astype(np.float32))
+    return seq_dir
+
+
+def _mm_png(depth: np.ndarray) -> np.ndarray:
+    return np.round(depth * 1000).astype(np.uint16)  # 0 stays 0 = invalid
+
+
+def write_scannetpp(scene_dir: Path, sc: RigidScene, prefix: str = "DSC", trajectories: np.ndarray | None = None,
+                    metadata: str = "scene_metadata.npz") -> Path:
+    """CUT3R's ScanNet++: images/*.jpg, depth/*.png (uint16 mm), scene_metadata.npz with c2w trajectories and
+    COLMAP-convention intrinsics (cx, cy + 0.5)."""
+    (scene_dir / "images").mkdir(parents=True, exist_ok=True)
+    (scene_dir / "depth").mkdir(parents=True, exist_ok=True)
+    names = [f"{prefix}{t:05d}" for t in range(sc.num_frames)]
+    for t, name in enumerate(names):
+        write_image(scene_dir / "images" / f"{name}.jpg", sc.rgb[t], quality=98)
+        write_image(scene_dir / "depth" / f"{name}.png", _mm_png(sc.depth[t]))
+    k = np.repeat(sc.K[None], sc.num_frames, 0).copy()
+    k[:, :2, 2] += 0.5
+    np.savez(scene_dir / metadata, images=np.array([n + ".jpg" for n in names]),
+             trajectories=(sc.c2w if trajectories is None else trajectories).astype(np.float32),
+             intrinsics=k.astype(np.float32), pairs=np.zeros((0, 3), np.float32))
+    return scene_dir
+
+
+def arkit_raw_from_upright(sc: RigidScene):
+    """The sensor's frames of an upright scene whose sky is on the sensor image's left: the sensor image
+    is the upright one turned 90 deg counter-clockwise. Pixels: u_raw = v_up, v_raw = W_up - 1 - u_up; the
+    raw camera's x axis is the upright y axis, its y axis the upright -x axis."""
+    h, w = sc.hw
+    k = np.array([[sc.K[1, 1], 0, sc.K[1, 2]], [0, sc.K[0, 0], w - 1 - sc.K[0, 2]], [0, 0, 1.0]])
+    axes = geo.se3(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), np.zeros(3))
+    rgb = np.stack([np.rot90(f, 1) for f in sc.rgb])  # counter-clockwise
+    depth = np.stack([np.rot90(d, 1) for d in sc.depth])
+    return k, sc.c2w @ axes[None], rgb, depth
+
+
+def write_arkitscenes_raw(root: Path, split: str, video: str, sc: RigidScene, sky: str = "Left",
+                          traj_c2w: bool = False) -> Path:
+    """lowres_wide/, lowres_depth/ (uint16 mm), lowres_wide_intrinsics/*.pincam, lowres_wide.traj (ts, axis-angle,
+    translation of world-to-camera), and the root's metadata.csv with the sky direction."""
+    k, c2w, rgb, depth = arkit_raw_from_upright(sc) if sky == "Left" else (sc.K, sc.c2w, sc.rgb, sc.depth)
+    vdir = root / split / video
+    for sub in ("lowres_wide", "lowres_depth", "lowres_wide_intrinsics"):
+        (vdir / sub).mkdir(parents=True, exist_ok=True)
+    lines = []
+    for t in range(sc.num_frames):
+        ts = f"{100 + 0.1 * t:.3f}"
+        write_image(vdir / "lowres_wide" / f"{video}_{ts}.png", rgb[t])
+        write_image(vdir / "lowres_depth" / f"{video}_{ts}.png", _mm_png(depth[t]))
+        (vdir / "lowres_wide_intrinsics" / f"{video}_{ts}.pincam").write_text(
+            f"{rgb.shape[2]} {rgb.shape[1]} {k[0, 0]} {k[1, 1]} {k[0, 2]} {k[1, 2]}\n")
+        pose = c2w[t] if traj_c2w else geo.invert_se3(c2w[t])
+        rv = geo.Rotation.from_matrix(pose[:3, :3]).as_rotvec()
+        lines.append(" ".join(f"{v:.9f}" for v in [100 + 0.1 * t + 0.004, *rv, *pose[:3, 3]]))
+    (vdir / "lowres_wide.traj").write_text("\n".join(lines) + "\n")
+    meta = root / "metadata.csv"
+    rows = meta.read_text().splitlines() if meta.exists() else ["video_id,visit_id,sky_direction"]
+    meta.write_text("\n".join(rows + [f"{video},1,{sky}"]) + "\n")
+    return vdir
+
+
+def write_arkitscenes_preprocessed(vdir: Path, sc: RigidScene) -> Path:
+    """CUT3R's ARKitScenes: vga_wide/*.jpg, lowres_depth/*.png (mm), scene_metadata.npz (c2w, [w,h,fx,fy,cx,cy])."""
+    (vdir / "vga_wide").mkdir(parents=True, exist_ok=True)
+    (vdir / "lowres_depth").mkdir(parents=True, exist_ok=True)
+    names = [f"{vdir.name}_{100 + 0.1 * t:.3f}" for t in range(sc.num_frames)]
+    for t, n in enumerate(names):
+        write_image(vdir / "vga_wide" / f"{n}.jpg", sc.rgb[t], quality=98)
+        write_image(vdir / "lowres_depth" / f"{n}.png", _mm_png(sc.depth[t]))
+    h, w = sc.hw
+    intr = np.tile([w, h, sc.K[0, 0], sc.K[1, 1], sc.K[0, 2], sc.K[1, 2]], (sc.num_frames, 1))
+    np.savez(vdir / "scene_metadata.npz", images=np.array([n + ".jpg" for n in names]),
+             trajectories=sc.c2w.astype(np.float32), intrinsics=intr.astype(np.float32))
+    return vdir
+
+
+def write_hypersim_preprocessed(cam_dir: Path, sc: RigidScene, ray: bool = False, poses: np.ndarray | None = None,
+                                nan_sky: bool = True) -> Path:
+    """CUT3R's HyperSim: `%06d_rgb.png`, `%06d_depth.npy` (float32 m; NaN where nothing was hit) and
+    `%06d_cam.npz {intrinsics, pose}`; `ray=True` stores HyperSim's distance to the camera centre."""
+    cam_dir.mkdir(parents=True, exist_ok=True)
+    norm = np.linalg.norm(geo.camera_rays(sc.K, *sc.hw), axis=-1)
+    for t in range(sc.num_frames):
+        write_image(cam_dir / f"{t:06d}_rgb.png", sc.rgb[t])
+        d = sc.depth[t] * (norm if ray else 1.0)
+        np.save(cam_dir / f"{t:06d}_depth.npy", np.where(sc.depth[t] > 0, d, np.nan if nan_sky else 0).astype(np.float32))
+        np.savez(cam_dir / f"{t:06d}_cam.npz", intrinsics=sc.K.astype(np.float32),
+                 pose=(sc.c2w[t] if poses is None else poses[t]).astype(np.float32))
+    return cam_dir
+
+
+def write_exr(path: Path, depth: np.ndarray, compression: int = 3, channel: str = "Y") -> Path:
+    """A single-channel FLOAT scanline OpenEXR as cv2.imwrite writes a float32 map (channel Y, ZIP by
+    default; 0 = no compression, 2 = ZIPS), written from the OpenEXR file layout."""
+    import struct
+    import zlib
+
+    h, w = depth.shape
+    lines = {0: 1, 2: 1, 3: 16}[compression]
+
+    def attr(name, kind, value):
+        return name.encode() + b"\0" + kind.encode() + b"\0" + struct.pack("<i", len(value)) + value
+
+    chlist = channel.encode() + b"\0" + struct.pack("<iB3sii", 2, 0, b"\0\0\0", 1, 1) + b"\0"
+    box = struct.pack("<iiii", 0, 0, w - 1, h - 1)
+    header = struct.pack("<ii", 20000630, 2) + b"".join([
+        attr("channels", "chlist", chlist), attr("compression", "compression", bytes([compression])),
+        attr("dataWindow", "box2i", box), attr("displayWindow", "box2i", box),
+        attr("lineOrder", "lineOrder", b"\0"), attr("pixelAspectRatio", "float", struct.pack("<f", 1.0)),
+        attr("screenWindowCenter", "v2f", struct.pack("<ff", 0, 0)),
+        attr("screenWindowWidth", "float", struct.pack("<f", 1.0))]) + b"\0"
+    chunks = []
+    for y in range(0, h, lines):
+        raw = np.ascontiguousarray(depth[y:y + lines].astype("<f4")).tobytes()
+        if compression:
+            b = np.frombuffer(raw, np.uint8)
+            split = np.concatenate([b[0::2], b[1::2]]).astype(np.int64)
+            pred = np.r_[split[:1], (split[1:] - split[:-1] + 128) & 0xFF].astype(np.uint8)
+            packed = zlib.compress(pred.tobytes())
+            raw = packed if len(packed) < len(raw) else raw
+        chunks.append(struct.pack("<ii", y, len(raw)) + raw)
+    table_end = len(header) + 8 * len(chunks)
+    offsets, pos = [], table_end
+    for c in chunks:
+        offsets.append(pos)
+        pos += len(c)
+    path.write_bytes(header + struct.pack(f"<{len(offsets)}Q", *offsets) + b"".join(chunks))
+    return path
+
+
+WAYMO_AXES = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0, 0, 0, 1.0]])
+
+
+def lidar_like(depth: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Sparse returns: every other row, ~70 % of its pixels; no return (0) on the sky."""
+    rng = np.random.default_rng(seed)
+    keep = np.zeros(depth.shape, bool)
+    keep[..., ::2, :] = rng.random(keep[..., ::2, :].shape) < 0.7
+    return np.where(keep, depth, 0.0).astype(np.float32)
+
+
+def write_waymo_preprocessed(seq_dir: Path, sc: RigidScene, cam: int = 1, waymo_axes: bool = False,
+                             compression: int = 3) -> Path:
+    """CUT3R's Waymo: `%05d_<cam>.jpg`, `.exr` (float32 sparse LiDAR z, 0 = none), `.npz {intrinsics, cam2world,
+    distortion}` with OpenCV cam2world (or, `waymo_axes`, the pose in Waymo's x-forward camera frame)."""
+    seq_dir.mkdir(parents=True, exist_ok=True)
+    sparse = lidar_like(sc.depth, seed=cam)
+    for t in range(sc.num_frames):
+        stem = f"{t:05d}_{cam}"
+        write_image(seq_dir / f"{stem}.jpg", sc.rgb[t], quality=98)
+        write_exr(seq_dir / f"{stem}.exr", sparse[t], compression=compression)
+        pose = sc.c2w[t] @ WAYMO_AXES if waymo_axes else sc.c2w[t]  # c2w_cv = c2w_waymo @ inv(axes)
+        np.savez(seq_dir / f"{stem}.npz", intrinsics=sc.K.astype(np.float32), cam2world=pose.astype(np.float32),
+                 distortion=np.zeros(5, np.float32))
+    return seq_dir

@@ -63,8 +63,60 @@ def _mcap(cfg):
                       splits=ds.get("splits"))
 
 
+def _static_options(cfg, **defaults):
+    from ..static_windows import StaticOptions
+
+    return StaticOptions.from_config({**cfg["dataset"], "resolution": cfg["resolution"]}, **defaults)
+
+
+def _vkitti2(cfg):
+    from .vkitti2 import VKitti2Source
+
+    ds = cfg["dataset"]
+    return VKitti2Source(ds["root"], _static_options(cfg), layout=ds.get("layout", "raw"),
+                         split=ds.get("split", "train"), splits=ds.get("splits"), cameras=ds.get("cameras", (0, 1)),
+                         variations=ds.get("variations"), rigid_motion=ds.get("rigid_motion", "auto"),
+                         max_depth_m=ds.get("max_depth_m", 655.0))
+
+
+def _scannetpp(cfg):
+    from .scannetpp import ScanNetppSource
+
+    ds = cfg["dataset"]
+    return ScanNetppSource(ds["root"], _static_options(cfg), layout=ds.get("layout", "preprocessed"),
+                           splits=ds.get("splits"), collections=ds.get("collections", ("dslr", "iphone")),
+                           colmap_half_pixel=ds.get("colmap_half_pixel", True))
+
+
+def _arkitscenes(cfg):
+    from .arkitscenes import ARKitScenesSource
+
+    ds = cfg["dataset"]
+    return ARKitScenesSource(ds["root"], _static_options(cfg), layout=ds.get("layout", "raw"), splits=ds.get("splits"),
+                             max_time_offset_s=ds.get("max_time_offset_s", 0.05), default_sky=ds.get("default_sky"))
+
+
+def _hypersim(cfg):
+    from .hypersim import HypersimSource
+
+    ds = cfg["dataset"]
+    return HypersimSource(ds["root"], _static_options(cfg), layout=ds.get("layout", "preprocessed"),
+                          splits=ds.get("splits"), depth_kind=ds.get("depth_kind", "planar"))
+
+
+def _waymo(cfg):
+    from .waymo import WaymoSource
+
+    ds = cfg["dataset"]
+    return WaymoSource(ds["root"], _static_options(cfg), layout=ds.get("layout", "preprocessed"),
+                       splits=ds.get("splits"), cameras=ds.get("cameras", (1, 2, 3, 4, 5)),
+                       pose_axes=ds.get("pose_axes", "opencv"))
+
+
 SOURCES = {"kubric": _kubric, "movi_f": _movi_f, "stereo4d": _stereo4d, "pointodyssey": _pointodyssey,
-           "dynamic_replica": _dynamic_replica, "mcap": _mcap}
+           "dynamic_replica": _dynamic_replica, "mcap": _mcap,
+           "vkitti2": _vkitti2, "scannetpp": _scannetpp, "arkitscenes": _arkitscenes,
+           "hypersim": _hypersim, "waymo": _waymo}
 
 
 def build_source(cfg: dict):

@@ -1,0 +1,104 @@
+"""HyperSim as CUT3R's preprocess_hypersim.py writes it (the package SM4RT's depth_hypersim.py reads).
+
+Layout under `dataset.root` (`dataset.layout: preprocessed`; the raw HDF5 release is not read here,
+which keeps h5py out of the dependencies): `<scene>/<cam_NN>/<frame:06d>_rgb.png`, `_depth.npy`
+(float32 metres) and `_cam.npz {intrinsics (3,3), pose (4,4)}`. Each camera trajectory of a scene is
+one sequence (`<scene>_<cam_NN>`); `<root>/<split>/<scene>/...` gives a split, else `train`.
+
+Conventions converted here, once: `pose` is OpenCV camera-to-world (CUT3R already applied
+`R_c2w · diag(1,-1,-1)` and the metres-per-asset-unit scale); `depth_kind: planar` (CUT3R's
+output) is z, `depth_kind: ray` is HyperSim's own distance to the camera centre and is turned into
+z with `geometry.ray_distance_to_planar`; non-finite and non-positive depth becomes 0 (HyperSim
+has NaN where no geometry was hit).
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from .. import geometry as geo
+from ..shards import Sample
+from ..static_windows import StaticOptions, first_image_hw, image_loaders, iter_static_samples, load_npz
+from ..windows import TrackScene
+from .base import SceneError, SceneRef, sanitise_key
+
+FRAME = re.compile(r"^(\d+)_rgb\.(png|jpg)$")
+
+
+def read_depth_npy(path: Path) -> np.ndarray:
+    try:
+        depth = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        raise SceneError(f"{path.name}: unreadable npy ({exc})") from exc
+    if depth.ndim == 3 and depth.shape[-1] == 1:
+        depth = depth[..., 0]
+    if depth.ndim != 2 or not np.issubdtype(depth.dtype, np.floating):
+        raise SceneError(f"{path.name}: expected an (H,W) float depth map, got {depth.dtype} {depth.shape}")
+    depth = depth.astype(np.float32)
+    return np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
+
+
+class HypersimSource:
+    """`dataset=hypersim`."""
+
+    name = "hypersim"
+
+    def __init__(self, root: str | Path, options: StaticOptions, layout: str = "preprocessed",
+                 splits: list[str] | None = None, depth_kind: str = "planar"):
+        if layout != "preprocessed":
+            raise ValueError("hypersim supports dataset.layout=preprocessed only (raw HDF5 needs h5py)")
+        if depth_kind not in ("planar", "ray"):
+            raise ValueError(f"dataset.depth_kind must be planar or ray, got {depth_kind!r}")
+        self.root, self.options, self.splits, self.depth_kind = Path(root), options, splits, depth_kind
+
+    def list_scenes(self) -> list[SceneRef]:
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"dataset root {self.root} is not a folder")
+        refs = []
+        for cam in sorted(self.root.glob("*/cam_*")) + sorted(self.root.glob("*/*/cam_*")):
+            if not cam.is_dir():
+                continue
+            rel = cam.relative_to(self.root).parts
+            split = rel[0] if len(rel) > 2 else "train"
+            refs.append(SceneRef(sanitise_key(f"{cam.parent.name}_{cam.name}"), split, str(cam)))
+        refs.sort(key=lambda r: (r.split, r.scene_id))
+        return [r for r in refs if not self.splits or r.split in self.splits]
+
+    def read_scene(self, ref: SceneRef) -> TrackScene:
+        cam = Path(ref.location)
+        frames = sorted((int(m.group(1)), p) for p in cam.iterdir() if (m := FRAME.match(p.name)))
+        if not frames:
+            raise SceneError("no <frame>_rgb.png frames")
+        rgb_files, depth_files, ks, poses = [], [], [], []
+        for f, rgb in frames:
+            stem = rgb.name.split("_rgb")[0]
+            depth, cam_npz = cam / f"{stem}_depth.npy", cam / f"{stem}_cam.npz"
+            if not depth.exists() or not cam_npz.exists():
+                raise SceneError(f"frame {stem}: {depth.name} or {cam_npz.name} is missing")
+            data = load_npz(cam_npz)
+            if "intrinsics" not in data or "pose" not in data:
+                raise SceneError(f"{cam_npz.name}: needs intrinsics and pose, has {sorted(data)}")
+            ks.append(np.asarray(data["intrinsics"], np.float64).reshape(3, 3))
+            poses.append(np.asarray(data["pose"], np.float64).reshape(4, 4))
+            rgb_files.append(rgb)
+            depth_files.append(depth)
+        k = np.stack(ks)
+        if self.depth_kind == "ray":
+            by_path = {p: k[i] for i, p in enumerate(depth_files)}
+
+            def decode(path):
+                return geo.ray_distance_to_planar(read_depth_npy(path), by_path[path])
+        else:
+            decode = read_depth_npy
+        load_rgb, load_depth = image_loaders(rgb_files, depth_files, decode)
+        return TrackScene(dataset=self.name, scene_id=ref.scene_id, split=ref.split, num_frames=len(frames),
+                          source_hw=first_image_hw(rgb_files[0]), intrinsics=k, cam2world=np.stack(poses),
+                          load_rgb=load_rgb, load_depth=load_depth, frame_ids=[f for f, _ in frames],
+                          extra_meta={"source": {"layout": "preprocessed", "depth_kind": self.depth_kind,
+                                                 "scene": cam.parent.name, "camera": cam.name}})
+
+    def convert(self, ref: SceneRef) -> Iterator[Sample]:
+        yield from iter_static_samples(self.read_scene(ref), self.options)

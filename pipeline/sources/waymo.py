@@ -1,0 +1,190 @@
+"""Waymo Open as DUSt3R/CUT3R's preprocess_waymo.py writes it (read by SM4RT's depth_waymo.py).
+
+Layout under `dataset.root` (`dataset.layout: preprocessed`; the raw `.tfrecord` Frame protos need
+Waymo's proto definitions and LiDAR range-image projection, not done here): `<seq>/<frame:05d>_<cam>.jpg`,
+`<frame:05d>_<cam>.exr` (float32 sparse LiDAR z in metres, 0 = no return) and `<frame:05d>_<cam>.npz`
+{intrinsics (3,3), cam2world (4,4), distortion}. Each camera of a segment is one sequence
+(`<seq>_cam<cam>`); `<root>/<split>/<seq>/` gives a split, else `train`.
+
+Conventions converted here, once: CUT3R's `cam2world = car_to_world @ cam_to_car @ inv(axes)`
+is already OpenCV (`pose_axes: opencv`); `pose_axes: waymo` reads poses still in Waymo's camera
+frame (x forward, y left, z up) and converts them with `c2w @ inv(AXES)`, AXES = [[0,-1,0],[0,0,-1],
+[1,0,0]] taking Waymo camera coordinates to OpenCV ones. Depth is sparse: non-finite and
+non-positive values become 0, and samples say `depth_kind: sparse`. The EXR files are read by the
+small scanline decoder below (OpenCV's EXR codec is often built without OpenEXR, as it is here):
+uncompressed, ZIPS and ZIP scanline files with HALF or FLOAT channels, which is what
+`cv2.imwrite` writes for a float32 depth map.
+"""
+from __future__ import annotations
+
+import re
+import struct
+import zlib
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from ..shards import Sample
+from ..static_windows import StaticOptions, first_image_hw, image_loaders, iter_static_samples, load_npz
+from ..windows import TrackScene
+from .base import SceneError, SceneRef, sanitise_key
+
+AXES = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+FRAME = re.compile(r"^(\d+)_(\d+)\.jpg$")
+EXR_MAGIC = 20000630
+EXR_LINES = {0: 1, 2: 1, 3: 16}  # compression -> scanlines per chunk (NO, ZIPS, ZIP)
+EXR_TYPES = {1: np.dtype("<f2"), 2: np.dtype("<f4"), 0: np.dtype("<u4")}
+
+
+class ExrError(ValueError):
+    pass
+
+
+def _cstr(data: bytes, pos: int) -> tuple[str, int]:
+    end = data.index(b"\0", pos)
+    return data[pos:end].decode("latin-1"), end + 1
+
+
+def read_exr(path: str | Path) -> np.ndarray:
+    """(H,W) float32 of a single-part scanline EXR's depth channel (Z, Y, R or the only one)."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ExrError(f"{path.name}: {exc.strerror or exc}") from exc
+    try:
+        magic, version = struct.unpack_from("<ii", data, 0)
+        if magic != EXR_MAGIC:
+            raise ExrError(f"{path.name}: not an OpenEXR file")
+        if version & 0x1A00:  # tiled (0x200), deep (0x800) or multi-part (0x1000)
+            raise ExrError(f"{path.name}: tiled, deep or multi-part EXR is not supported")
+        pos, attrs = 8, {}
+        while data[pos] != 0:
+            name, pos = _cstr(data, pos)
+            kind, pos = _cstr(data, pos)
+            (size,) = struct.unpack_from("<i", data, pos)
+            attrs[name] = (kind, data[pos + 4: pos + 4 + size])
+            pos += 4 + size
+        pos += 1
+        channels, cpos, raw = [], 0, attrs["channels"][1]
+        while raw[cpos] != 0:
+            cname, cpos = _cstr(raw, cpos)
+            ptype, _, _, xs, ys = struct.unpack_from("<iB3sii", raw, cpos)
+            cpos += 16
+            if (xs, ys) != (1, 1):
+                raise ExrError(f"{path.name}: subsampled channel {cname}")
+            channels.append((cname, EXR_TYPES[ptype]))
+        compression = attrs["compression"][1][0]
+        x0, y0, x1, y1 = struct.unpack("<iiii", attrs["dataWindow"][1])
+    except (struct.error, IndexError, KeyError, ValueError) as exc:
+        if isinstance(exc, ExrError):
+            raise
+        raise ExrError(f"{path.name}: malformed EXR header ({exc})") from exc
+    if compression not in EXR_LINES:
+        raise ExrError(f"{path.name}: EXR compression {compression} not supported (only none, ZIPS, ZIP)")
+    w, h = x1 - x0 + 1, y1 - y0 + 1
+    per_chunk = EXR_LINES[compression]
+    chunks = (h + per_chunk - 1) // per_chunk
+    offsets = np.frombuffer(data, "<u8", chunks, pos)
+    line_bytes = sum(w * dt.itemsize for _, dt in channels)
+    planes = {name: np.empty((h, w), dt) for name, dt in channels}
+    try:
+        for off in offsets:
+            y, size = struct.unpack_from("<ii", data, int(off))
+            block = data[int(off) + 8: int(off) + 8 + size]
+            rows = min(per_chunk, y1 - y + 1)
+            expect = rows * line_bytes
+            if compression and size < expect:  # stored raw when compression would not shrink it
+                block = _unzip(block)
+            if len(block) != expect:
+                raise ExrError(f"{path.name}: chunk at line {y} has {len(block)} bytes, expected {expect}")
+            buf = np.frombuffer(block, np.uint8).reshape(rows, line_bytes)
+            col = 0
+            for name, dt in channels:  # per line: each channel's row, channels in name order
+                n = w * dt.itemsize
+                planes[name][y - y0: y - y0 + rows] = buf[:, col:col + n].copy().view(dt).reshape(rows, w)
+                col += n
+    except (struct.error, zlib.error, ValueError) as exc:
+        if isinstance(exc, ExrError):
+            raise
+        raise ExrError(f"{path.name}: truncated or corrupt EXR data ({exc})") from exc
+    name = next((c for c in ("Z", "Y", "R") if c in planes), channels[0][0])
+    return planes[name].astype(np.float32)
+
+
+def _unzip(block: bytes) -> bytes:
+    """OpenEXR's ZIP: zlib, then undo the byte predictor and the even/odd byte split."""
+    t = np.frombuffer(zlib.decompress(block), np.uint8).astype(np.int64)
+    t = (np.cumsum(np.r_[t[:1], t[1:] - 128]) & 0xFF).astype(np.uint8)
+    half = (t.size + 1) // 2
+    out = np.empty_like(t)
+    out[0::2], out[1::2] = t[:half], t[half:]
+    return out.tobytes()
+
+
+def sparse_depth_exr(path) -> np.ndarray:
+    try:
+        depth = read_exr(path)
+    except ExrError as exc:
+        raise SceneError(str(exc)) from exc
+    return np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
+
+
+class WaymoSource:
+    """`dataset=waymo`."""
+
+    name = "waymo"
+
+    def __init__(self, root: str | Path, options: StaticOptions, layout: str = "preprocessed",
+                 splits: list[str] | None = None, cameras=(1, 2, 3, 4, 5), pose_axes: str = "opencv"):
+        if layout != "preprocessed":
+            raise ValueError("waymo supports dataset.layout=preprocessed only (raw tfrecords need Waymo's protos)")
+        if pose_axes not in ("opencv", "waymo"):
+            raise ValueError(f"dataset.pose_axes must be opencv or waymo, got {pose_axes!r}")
+        self.root, self.options, self.splits = Path(root), options, splits
+        self.cameras, self.pose_axes = tuple(int(c) for c in cameras), pose_axes
+
+    def list_scenes(self) -> list[SceneRef]:
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"dataset root {self.root} is not a folder")
+        refs = []
+        seqs = {p.parent for p in self.root.glob("*/*.jpg")} | {p.parent for p in self.root.glob("*/*/*.jpg")}
+        for seq in sorted(seqs):
+            cams = sorted({int(m.group(2)) for p in seq.iterdir() if (m := FRAME.match(p.name))})
+            rel = seq.relative_to(self.root).parts
+            split = rel[0] if len(rel) > 1 else "train"
+            for cam in cams:
+                if cam in self.cameras:
+                    refs.append(SceneRef(sanitise_key(f"{seq.name}_cam{cam}"), split, str(seq)))
+        refs.sort(key=lambda r: (r.split, r.scene_id))
+        return [r for r in refs if not self.splits or r.split in self.splits]
+
+    def read_scene(self, ref: SceneRef) -> TrackScene:
+        seq = Path(ref.location)
+        cam = int(ref.scene_id.rsplit("_cam", 1)[1])
+        frames = sorted((int(m.group(1)), p) for p in seq.iterdir()
+                        if (m := FRAME.match(p.name)) and int(m.group(2)) == cam)
+        rgb_files, depth_files, ks, poses = [], [], [], []
+        for _, rgb in frames:
+            exr, npz = rgb.with_suffix(".exr"), rgb.with_suffix(".npz")
+            if not exr.exists() or not npz.exists():
+                raise SceneError(f"{rgb.name}: {exr.name} or {npz.name} is missing")
+            data = load_npz(npz)
+            if "intrinsics" not in data or "cam2world" not in data:
+                raise SceneError(f"{npz.name}: needs intrinsics and cam2world, has {sorted(data)}")
+            pose = np.asarray(data["cam2world"], np.float64).reshape(4, 4)
+            poses.append(pose @ np.linalg.inv(AXES) if self.pose_axes == "waymo" else pose)
+            ks.append(np.asarray(data["intrinsics"], np.float64).reshape(3, 3))
+            rgb_files.append(rgb)
+            depth_files.append(exr)
+        load_rgb, load_depth = image_loaders(rgb_files, depth_files, sparse_depth_exr)
+        return TrackScene(dataset=self.name, scene_id=ref.scene_id, split=ref.split, num_frames=len(frames),
+                          source_hw=first_image_hw(rgb_files[0]), intrinsics=np.stack(ks), cam2world=np.stack(poses),
+                          load_rgb=load_rgb, load_depth=load_depth, frame_ids=[f for f, _ in frames],
+                          extra_meta={"depth_kind": "sparse", "source": {"layout": "preprocessed",
+                                                                         "pose_axes": self.pose_axes,
+                                                                         "segment": seq.name, "camera": cam}})
+
+    def convert(self, ref: SceneRef) -> Iterator[Sample]:
+        yield from iter_static_samples(self.read_scene(ref), self.options)

@@ -1,0 +1,313 @@
+"""Windows of depth-and-camera scenes (motion "none") and of dense rigid scenes, on windows.py.
+
+The stage III sets (ARKitScenes, HyperSim, ScanNet++, VKITTI2, Waymo) have cameras and depth but no
+tracks. Their readers convert conventions once into a `windows.TrackScene` without `load_tracks`
+and hand it to `iter_static_samples`, which adds to windows.py only what it cannot express:
+
+- **stride ranges**: `window.frame_stride: [lo, hi]` draws each window's frame stride from lo..hi,
+  deterministically from the scene id (a rerun writes the same frames); a single int is a fixed
+  stride, planned by `windows.plan_windows` itself;
+- **a multi-view check**: frame-0 depth unprojected through the stored cameras must land on the
+  depth of the window's frames 1 and `judge_span` (the last frame's agreement is recorded too); a scene whose frames disagree fails with the reason
+  (a flipped pose direction, camera axes, intrinsics convention or depth unit shows up here instead
+  of as silent garbage);
+- **dense rigid motion** (VKITTI2 cars): a reader's per-window instance map of frame 0 and per-instance
+  motions in its source world are conjugated into the sample world (`meta.world_from_source`,
+  which includes the scale), the map is resized through the sample's `PixelMap`, and the motions
+  are checked against the depth of later frames.
+
+Each window's sample itself (re-anchoring, resizing, scale, meta) comes from
+`windows.build_window_sample`, unchanged.
+"""
+from __future__ import annotations
+
+import dataclasses
+import zipfile
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from . import geometry as geo
+from .image_files import ImageReadError, read_image
+from .shards import Sample
+from .sources.base import SceneError, SceneFiltered
+from .windows import TrackScene, WindowOptions, build_window_sample, plan_windows
+
+
+@dataclass
+class ConsistencyOptions:
+    enabled: bool = True
+    tolerance: float = 0.03  # |reprojected z - stored z| / stored z that counts as agreement
+    min_agreement: float = 0.6  # fraction of overlapping pixels that must agree (occlusions, movers disagree)
+    min_overlap: int = 50  # fewer overlapping pixels: the pair is not judged
+    judge_span: int = 4  # frames 0 vs 1 and 0 vs min(S-1, judge_span) are judged; vs S-1 is recorded
+
+
+@dataclass
+class StaticOptions:
+    window: WindowOptions = field(default_factory=WindowOptions)
+    stride_range: tuple[int, int] | None = None  # None: window.frame_stride
+    consistency: ConsistencyOptions = field(default_factory=ConsistencyOptions)
+    rigid: ConsistencyOptions = field(default_factory=lambda: ConsistencyOptions(tolerance=0.05, min_agreement=0.8))
+
+    @classmethod
+    def from_config(cls, cfg: dict, **window_defaults) -> "StaticOptions":
+        """From a dataset config section with `resolution` merged in."""
+        window = dict(cfg.get("window") or {})
+        stride = window.get("frame_stride", window_defaults.get("frame_stride", 1))
+        stride_range = None
+        if isinstance(stride, (list, tuple)):
+            if len(stride) != 2 or not all(isinstance(s, int) and s >= 1 for s in stride) or stride[0] > stride[1]:
+                raise ValueError(f"window.frame_stride must be an int or [lo, hi] with 1 <= lo <= hi, got {stride}")
+            stride_range = (int(stride[0]), int(stride[1]))
+            window["frame_stride"] = stride_range[0]
+        opts = WindowOptions.from_config({**cfg, "window": window}, **window_defaults)
+        return cls(window=opts, stride_range=stride_range,
+                   consistency=ConsistencyOptions(**(cfg.get("consistency") or {})),
+                   rigid=ConsistencyOptions(**{"tolerance": 0.05, "min_agreement": 0.8,
+                                                     **(cfg.get("rigid_check") or {})}))
+
+
+# --------------------------------------------------------------------------- planning
+
+
+def plan_strided_windows(num_frames: int, opts: StaticOptions, key: str) -> list[tuple[np.ndarray, int]]:
+    """(frame indices, stride) of each window. A fixed stride is windows.plan_windows' plan."""
+    wopts = opts.window
+    if opts.stride_range is None or opts.stride_range[0] == opts.stride_range[1]:
+        stride = wopts.frame_stride if opts.stride_range is None else opts.stride_range[0]
+        return [(f, stride) for f in plan_windows(num_frames, dataclasses.replace(wopts, frame_stride=stride))]
+    lo, hi = opts.stride_range
+    rng = np.random.default_rng(zlib.crc32(key.encode()))  # stable across runs and processes
+    out: list[tuple[np.ndarray, int]] = []
+    start = 0
+    while True:
+        drawn = int(rng.integers(lo, hi + 1))
+        chosen = None
+        for s in range(drawn, lo - 1, -1):  # the drawn stride, or the largest smaller one that fits
+            length = wopts.window_length or (num_frames - start - 1) // s + 1
+            if start + (length - 1) * s < num_frames and length >= 1:
+                chosen = (s, length)
+                break
+        if chosen is None:
+            break
+        s, length = chosen
+        out.append((start + np.arange(length) * s, s))
+        if wopts.window_length is None:
+            break
+        start += wopts.window_stride or (length - 1) * s + 1
+    if not out:  # shorter than one window: the short window windows.py would give, at the least stride
+        out = [(f, lo) for f in plan_windows(num_frames, dataclasses.replace(wopts, frame_stride=lo))]
+    return out
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def reprojection_agreement(depth: np.ndarray, intrinsics: np.ndarray, cam2world: np.ndarray, i: int, j: int,
+                           tolerance: float, mask: np.ndarray | None = None,
+                           motion: np.ndarray | None = None,
+                           target_mask: np.ndarray | None = None) -> tuple[float, int]:
+    """Fraction of frame-i depth points (optionally only `mask`, optionally moved by the 4x4
+    `motion` in the world) whose projection into frame j agrees with frame j's depth; and how many
+    landed on a valid pixel of frame j (optionally only pixels in `target_mask`)."""
+    h, w = depth.shape[1:]
+    valid = depth[i] > 0 if mask is None else (depth[i] > 0) & mask
+    if not valid.any():
+        return 0.0, 0
+    pts = geo.apply_se3(cam2world[i], geo.unproject(depth[i], intrinsics[i])[valid])
+    if motion is not None:
+        pts = geo.apply_se3(motion, pts)
+    uv, z = geo.world_to_pixels(pts, cam2world[j], intrinsics[j])
+    col, row = np.floor(uv[:, 0] + 0.5).astype(np.int64), np.floor(uv[:, 1] + 0.5).astype(np.int64)
+    inside = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    stored = depth[j][row[inside], col[inside]]
+    ok = stored > 0
+    if target_mask is not None:
+        ok &= target_mask[row[inside], col[inside]]
+    if not ok.any():
+        return 0.0, 0
+    rel = np.abs(z[inside][ok] - stored[ok]) / stored[ok]
+    return float((rel <= tolerance).mean()), int(ok.sum())
+
+
+def check_multiview(sample: Sample, opts: ConsistencyOptions) -> dict:
+    """Frame 0 against frames 1 and min(S-1, judge_span) (SceneError when they disagree) and the last (recorded)."""
+    s = sample.depth.shape[0]
+    depth = sample.depth.astype(np.float64)
+    k, c2w = sample.intrinsics.astype(np.float64), sample.cam2world.astype(np.float64)
+    pairs = {}
+    span = min(s - 1, opts.judge_span)
+    for j in sorted({1, span, s - 1} - {0}):
+        fraction, overlap = reprojection_agreement(depth, k, c2w, 0, j, opts.tolerance)
+        # Over a long window movers and occlusion lower a correct scene's agreement, while a few
+        # frames of baseline are needed to expose an axes error: frames up to judge_span are judged.
+        judged = j <= span and overlap >= opts.min_overlap
+        pairs[str(j)] = {"agreement": fraction, "overlap": overlap, "judged": judged}
+        if judged and fraction < opts.min_agreement:
+            raise SceneError(
+                f"window frame 0 vs {j} (source frames {sample.meta['frame_indices'][0]}, "
+                f"{sample.meta['frame_indices'][j]}): only {fraction:.0%} of {overlap} frame-0 depth points "
+                f"reprojected through the stored cameras agree with the depth within {opts.tolerance:.0%} "
+                f"(< {opts.min_agreement:.0%}): pose direction, camera axes, intrinsics or depth units?")
+    return {"tolerance": opts.tolerance, "pairs": pairs}
+
+
+@dataclass
+class RigidMotion:
+    """A window's dense rigid motion in the reader's source world (before re-anchoring)."""
+
+    instance_map: np.ndarray  # (H,W) frame-0 ids at source resolution, 0 = static background
+    motions: np.ndarray  # (S,K+1,4,4) frame-0 points -> frame t, source world; [:,0] = I
+    instances: list[dict]  # per id 1..K: whatever the reader knows (track id, held frames, ...)
+
+
+def attach_rigid_motion(sample: Sample, motion: RigidMotion, opts: ConsistencyOptions) -> None:
+    """Turn a motion-"none" window sample into a dense_rigid one (in place)."""
+    s = sample.rgb.shape[0]
+    k1 = motion.motions.shape[1]
+    if motion.motions.shape != (s, k1, 4, 4) or motion.instance_map.max(initial=0) >= k1:
+        raise SceneError(f"rigid motion has shape {motion.motions.shape} for {s} frames and ids up to "
+                         f"{motion.instance_map.max(initial=0)}")
+    world_from_source = np.asarray(sample.meta["world_from_source"], np.float64)  # similarity incl. scale
+    source_from_world = np.linalg.inv(world_from_source)
+    se3 = world_from_source[None, None] @ motion.motions.astype(np.float64) @ source_from_world[None, None]
+    se3[:, 0] = np.eye(4)
+    pm = sample.meta["pixel_map"]
+    pixel_map = geo.PixelMap(pm["sx"], pm["sy"], pm["ox"], pm["oy"])
+    ids = geo.resize_nearest(motion.instance_map, pixel_map, sample.rgb.shape[1:3])
+    sample.instance_map = ids.astype(np.int64)
+    sample.instance_se3 = se3
+    sample.meta["motion"] = "dense_rigid"
+    sample.meta["instances"] = [dict(info, id=i + 1, moving=bool(np.abs(se3[:, i + 1] - np.eye(4)).max() > 1e-9))
+                                for i, info in enumerate(motion.instances)]
+    sample.meta["rigid_check"] = check_rigid(sample, opts)
+
+
+def check_rigid(sample: Sample, opts: ConsistencyOptions) -> dict:
+    """Moving instances' frame-0 points, carried by their motion to the last frame, must land on its depth."""
+    if not opts.enabled:
+        return {"enabled": False}
+    s = sample.depth.shape[0]
+    depth = sample.depth.astype(np.float64)
+    k, c2w = sample.intrinsics.astype(np.float64), sample.cam2world.astype(np.float64)
+    agree = total = 0.0
+    per_frame = {}
+    for t in sorted({1, s - 1} - {0}):
+        for i, info in enumerate(sample.meta["instances"]):
+            if not info["moving"] or info.get("held_frames"):
+                continue  # a held (unknown) pose is not a claim to check
+            frac, n = reprojection_agreement(depth, k, c2w, 0, t, opts.tolerance, sample.instance_map == i + 1,
+                                             sample.instance_se3[t, i + 1].astype(np.float64))
+            agree += frac * n
+            total += n
+        per_frame[str(t)] = int(total)
+    if total >= opts.min_overlap and agree / total < opts.min_agreement:
+        raise SceneError(f"moving objects' frame-0 depth points carried by their poses agree with later depth for "
+                         f"only {agree / total:.0%} of {int(total)} points (< {opts.min_agreement:.0%}): object pose "
+                         "convention (rotation order or sign) or instance ids?")
+    return {"agreement": agree / total if total else None, "overlap": int(total), "tolerance": opts.tolerance}
+
+
+# --------------------------------------------------------------------------- the scene loop
+
+
+def iter_static_samples(scene: TrackScene, opts: StaticOptions,
+                        rigid: Callable[[np.ndarray], RigidMotion | None] | None = None) -> Iterator[Sample]:
+    """The samples of one depth-and-camera scene (motion "none", or "dense_rigid" where `rigid`
+    gives the window's motion); raises SceneFiltered when the scene has no window."""
+    if scene.load_tracks is not None:
+        raise ValueError("iter_static_samples is for scenes without tracks; use windows.iter_window_samples")
+    if scene.intrinsics.shape != (scene.num_frames, 3, 3) or scene.cam2world.shape != (scene.num_frames, 4, 4):
+        raise SceneError(f"cameras are {scene.intrinsics.shape} / {scene.cam2world.shape} for {scene.num_frames} frames")
+    for name, arr in (("intrinsics", scene.intrinsics), ("camera poses", scene.cam2world)):
+        if not np.isfinite(arr).all():
+            raise SceneError(f"{name} have {int((~np.isfinite(arr)).sum())} non-finite values")
+    plan = plan_strided_windows(scene.num_frames, opts, f"{scene.dataset}/{scene.split}/{scene.scene_id}")
+    if not plan:
+        raise SceneFiltered(f"{scene.num_frames} frames give no window of at least "
+                            f"{opts.window.min_window_frames} frames at frame stride "
+                            f"{opts.stride_range[0] if opts.stride_range else opts.window.frame_stride}")
+    summary = {"total": len(plan), "written": len(plan), "filtered": 0, "filtered_windows": [],
+               "stride_range": list(opts.stride_range) if opts.stride_range else None}
+    for i, (frames, stride) in enumerate(plan):
+        sample = build_window_sample(scene, frames, dataclasses.replace(opts.window, frame_stride=stride),
+                                     None, None, i)
+        if opts.consistency.enabled:
+            sample.meta["multiview_check"] = check_multiview(sample, opts.consistency)
+        if rigid is not None:
+            motion = rigid(frames)
+            if motion is not None:
+                attach_rigid_motion(sample, motion, opts.rigid)
+        sample.meta["scene_windows"] = summary
+        yield sample
+
+
+# --------------------------------------------------------------------------- shared conversions
+
+
+def rotate_upright(k: np.ndarray, c2w: np.ndarray, hw: tuple[int, int], quarter_turns_cw: int):
+    """Intrinsics, pose and size after rotating an image `quarter_turns_cw` x 90 deg clockwise.
+
+    Clockwise: u' = H-1-v, v' = u; the new camera's x axis is the old -y, its y the old x, so
+    c2w' = c2w @ R with R's columns (0,-1,0), (1,0,0), (0,0,1). Applied 0..3 times."""
+    k, c2w = np.asarray(k, np.float64).copy(), np.asarray(c2w, np.float64).copy()
+    h, w = hw
+    turn = geo.se3(np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), np.zeros(3))
+    for _ in range(quarter_turns_cw % 4):
+        fx, fy, cx, cy = k[..., 0, 0].copy(), k[..., 1, 1].copy(), k[..., 0, 2].copy(), k[..., 1, 2].copy()
+        k[..., 0, 0], k[..., 1, 1], k[..., 0, 2], k[..., 1, 2] = fy, fx, h - 1 - cy, cx
+        c2w = c2w @ turn
+        h, w = w, h
+    return k, c2w, (h, w)
+
+
+def rotate_image(image: np.ndarray, quarter_turns_cw: int) -> np.ndarray:
+    """The pixels of `rotate_upright`: np.rot90 turns counter-clockwise for positive k."""
+    return np.ascontiguousarray(np.rot90(image, k=-(quarter_turns_cw % 4), axes=(0, 1)))
+
+
+def load_npz(path, what: str | None = None) -> dict[str, np.ndarray]:
+    """An npz's arrays without unpickling; any broken file is a SceneError naming it."""
+    name = what or Path(path).name
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise SceneError(f"{name}: unreadable npz ({exc})") from exc
+
+
+def image_loaders(rgb_files: list, depth_files: list, decode_depth: Callable[[object], np.ndarray],
+                  quarter_turns_cw: int = 0):
+    """(load_rgb, load_depth) for TrackScene over per-frame files; a broken file is a SceneError
+    naming it. `decode_depth(path)` returns planar metres with 0 = invalid; both maps are turned
+    `quarter_turns_cw` x 90 deg clockwise (see rotate_upright)."""
+    def load_rgb(idx):
+        try:
+            return np.stack([rotate_image(read_image(rgb_files[i], np.uint8, 3), quarter_turns_cw) for i in idx])
+        except (ImageReadError, ValueError) as exc:  # ValueError: frames of different sizes
+            raise SceneError(f"rgb: {exc}") from exc
+
+    def load_depth(idx):
+        try:
+            return np.stack([rotate_image(decode_depth(depth_files[i]), quarter_turns_cw) for i in idx])
+        except (ImageReadError, ValueError) as exc:
+            raise SceneError(f"depth: {exc}") from exc
+
+    return load_rgb, load_depth
+
+
+def millimetre_png(path) -> np.ndarray:
+    """uint16 millimetre PNG (ARKitScenes, ScanNet++) -> metres, 0 = invalid."""
+    codes = read_image(path, np.uint16, 1)
+    return np.where(codes > 0, codes.astype(np.float32) / np.float32(1000.0), 0.0).astype(np.float32)
+
+
+def first_image_hw(path) -> tuple[int, int]:
+    try:
+        return read_image(path, np.uint8, 3).shape[:2]
+    except ImageReadError as exc:
+        raise SceneError(str(exc)) from exc

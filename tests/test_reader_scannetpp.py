@@ -1,0 +1,78 @@
+"""ScanNet++ reader (CUT3R package): mm depth, c2w trajectories, COLMAP +0.5 px principal point."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import geometry as geo
+from pipeline import shards
+from pipeline.job import run_job
+from pipeline.static_windows import millimetre_png, reprojection_agreement
+
+from . import fake_datasets as fd
+from .conftest import job_config
+
+HW = (84, 112)  # 112 long side: kept as is
+N = 5
+
+
+def config(root, out, **dataset):
+    cfg = job_config(root, out)
+    cfg["dataset"] = {"name": "scannetpp", "root": str(root), "window": {"window_length": N, "min_window_frames": 2},
+                      **dataset}
+    return cfg
+
+
+def run(root, out, **dataset):
+    result = run_job(config(root, out, **dataset), None)
+    rep = {s["scene"]: s for s in json.loads((Path(out) / "scannetpp" / "report.json").read_text())["scenes"]}
+    return result, rep, {s["meta"]["scene_id"]: s for s in shards.iter_samples(Path(out) / "scannetpp")}
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return (fd.make_rigid_scene(N, HW, with_object=False, sky=False),
+            fd.make_rigid_scene(N, HW, with_object=False, sky=False, K=np.array([[70.0, 0, 50.2], [0, 72.0, 40.7], [0, 0, 1]])))
+
+
+def test_depth_and_cameras_meet_in_the_world(scenes, tmp_path):
+    dslr, iphone = scenes
+    fd.write_scannetpp(tmp_path / "data" / "0a5c", dslr)
+    fd.write_scannetpp(tmp_path / "data" / "1b7d", iphone, prefix="frame_")
+    result, rep, got = run(tmp_path / "data", tmp_path / "out")
+    assert result.failed == 0 and sorted(got) == ["0a5c_dslr", "1b7d_iphone"]
+    for s, sc in ((got["0a5c_dslr"], dslr), (got["1b7d_iphone"], iphone)):
+        np.testing.assert_allclose(s["intrinsics"][0], sc.K, atol=1e-4)  # the +0.5 is gone
+        metric = s["depth"] * s["meta"]["scale_factor"]
+        np.testing.assert_allclose(metric, sc.depth, atol=6e-4)  # 1 mm codes
+        c2w = s["cam2world"].astype(np.float64)
+        frac, n = reprojection_agreement(s["depth"].astype(np.float64), s["intrinsics"].astype(np.float64), c2w,
+                                         0, N - 1, 0.03)  # nearest pixel on a grazing floor
+        assert n > 3000 and frac > 0.97
+        assert s["meta"]["motion"] == "none" and s["meta"]["multiview_check"]["pairs"]["1"]["judged"]
+
+
+def test_half_pixel_and_units_pinned(scenes, tmp_path):
+    dslr, _ = scenes
+    fd.write_scannetpp(tmp_path / "data" / "0a5c", dslr)
+    _, _, got = run(tmp_path / "data", tmp_path / "out", colmap_half_pixel=False)
+    np.testing.assert_allclose(got["0a5c_dslr"]["intrinsics"][0, :2, 2], dslr.K[:2, 2] + 0.5, atol=1e-4)
+    fd.write_image(tmp_path / "d.png", np.array([[0, 1, 1234, 65535]], np.uint16))
+    np.testing.assert_allclose(millimetre_png(tmp_path / "d.png"), [[0, 0.001, 1.234, 65.535]], rtol=1e-6)
+
+
+def test_bad_input_is_reported_per_scene(scenes, tmp_path):
+    dslr, _ = scenes
+    root = tmp_path / "data"
+    fd.write_scannetpp(root / "good", dslr)
+    fd.write_scannetpp(root / "w2c", dslr, trajectories=geo.invert_se3(dslr.c2w))  # flipped pose direction
+    fd.write_scannetpp(root / "nodepth", dslr)
+    (root / "nodepth" / "depth" / "DSC00002.png").unlink()
+    fd.write_scannetpp(root / "badnpz", dslr)
+    (root / "badnpz" / "scene_metadata.npz").write_bytes(b"PK\x03\x04 not a zip")
+    result, rep, got = run(root, tmp_path / "out")
+    assert list(got) == ["good_dslr"] and result.failed == 3
+    assert "pose direction" in rep["w2c_dslr"]["reason"]
+    assert "depth/DSC00002.png is missing" in rep["nodepth_dslr"]["reason"]
+    assert "scene_metadata.npz: unreadable npz" in rep["badnpz_dslr"]["reason"]
