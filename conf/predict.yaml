@@ -1,0 +1,33 @@
+# python -m model.predict input=<folder of frames | video> ckpt=<checkpoint | none> out=<folder> [key=value ...]
+# (plain key=value overrides of this file, dotted for nested keys; see model/predict.py)
+input: ???              # a folder of frames (sorted file names) or a video file
+ckpt: ???               # platform .safetensors | trainer step-*.pt | run folder | released sm4rt.pt | none (random weights)
+model: giant            # config (conf/model/<name>.yaml or a YAML path) for ckpt=none, step-*.pt and the released file
+out: outputs/predict    # output folder
+device: auto            # auto (cuda if available) | cpu | cuda | cuda:1
+long_side: 518          # released inference: long side 518, short side the nearest multiple of 14
+max_frames: null        # only the first N frames (after stride)
+stride: 1               # every k-th frame
+fps: null               # timestamps and video rate; null: the video's own rate, else 10
+seed: 0                 # initialisation of a random model (ckpt=none); subset of fit_points
+video_tracks: 400       # tracks drawn on the input frames of the video
+ply_stride: 1           # every k-th pixel (both axes) in the PLY files
+outputs:
+  npz: true
+  video: mp4            # mp4 (OpenCV mp4v; GIF if the writer fails) | gif | false
+  assignment: true
+  ply: true
+  mcap: true
+mcap:
+  point_stride: 2       # every k-th pixel (both axes) in /pred/points
+  max_tracks: 256       # track lines in /pred/tracks
+  tail: 8               # frames of track history drawn (also in the video)
+  jpeg_quality: 90
+grouping:               # adaptive grouping of the base weights (model/grouping.py), released defaults
+  enabled: false
+  eps: 0.005            # cluster_selection_epsilon
+  min_samples: 50
+  min_cluster_size: 500
+  revert_threshold: null  # 0.05 = the released filter_large_diff
+  backend: auto         # auto (cuML if importable) | sklearn | cuml
+  fit_points: null      # cluster a random subset of this many pixels (CPU at 518 px); null = exact
