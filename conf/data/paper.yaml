@@ -1,0 +1,19 @@
+# Shards: <root>/<dataset>/<train_split>/*.tar (pipeline.preprocess output); the stage picks datasets.
+root: outputs/shards
+train_split: train
+clip_frames: [12, 24]      # paper: 12-24 frames; one count per batch
+stride_max: 2              # stride drawn from 1..min(stride_max, fit) (released: 1-8 by dataset)
+crop_sizes: [[518, 518], [294, 518], [392, 518]]   # multiples of 14; one per batch (our choice)
+zoom: [1.0, 1.25]          # cover-resize factor range before the random crop (our choice)
+jitter:                    # sequence-consistent colour jitter (released SeqColorJitter values)
+  enabled: true
+  prob: 0.8
+  brightness: 0.5
+  contrast: 0.5
+  saturation: 0.5
+  hue: 0.1
+max_tracks: 2048           # sparse tracks per clip (padded)
+batch_size: 1              # clips per GPU (paper/released)
+num_workers: 2             # loader workers per rank (= deterministic data lanes)
+shuffle_buffer: 8          # raw samples per lane shuffle buffer
+sample: null               # null: shards must exist; see data/smoke.yaml

@@ -1,0 +1,23 @@
+# Stage I (paper §4): Kubric, 100 epochs x 8000 episodes; motion modules trained, trunk/depth/camera frozen.
+name: I
+datasets: {kubric: 1.0}
+epochs: 100
+episodes_per_epoch: 8000
+freeze: [trunk, depth_head, camera_head]   # fnmatch patterns on module names; frozen = eval mode
+init: null                 # null: the run's `init` (first stage) / previous stage's model
+points0: gt                # P0 from GT depth (released training)
+lr_max: 1.0e-4
+lr_min: 1.0e-7
+warmup_epochs: 0.5
+weight_decay: 0.05         # >= 2-D weights only (released)
+loss:
+  lambda_geo: 1.0
+  lambda_point: 1.0
+  lambda_base: 1.0
+  point_error: mse         # released: MSE on displacements
+  dense: 20000.0           # released: 10 * 2000
+  alpha: 1.0               # released: background MSE has the same weight
+  entropy: 1.0             # released: 10 * 0.1, fg and bg means added
+  pseudo: 1.0              # paper term, absent from the released code: our weight
+  singular: 100.0          # paper term, absent from the released code: our weight (2000 kept a
+                           # from-scratch tiny model from fitting even one clip; RESULTS-train.md)

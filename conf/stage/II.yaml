@@ -1,0 +1,23 @@
+# Stage II (paper §4): all four motion datasets, 150 epochs x 8000 episodes; same frozen modules.
+name: II
+datasets: {kubric: 0.25, stereo4d: 0.25, pointodyssey: 0.25, dynamic_replica: 0.25}  # paper gives no weights
+epochs: 150
+episodes_per_epoch: 8000
+freeze: [trunk, depth_head, camera_head]
+init: previous
+points0: gt
+lr_max: 1.0e-4
+lr_min: 1.0e-7
+warmup_epochs: 0.5
+weight_decay: 0.05
+loss:
+  lambda_geo: 1.0
+  lambda_point: 1.0
+  lambda_base: 1.0
+  point_error: mse
+  dense: 20000.0
+  alpha: 1.0
+  sparse: 10000.0          # released (broken) track branch: 10 * 1000
+  entropy: 1.0
+  pseudo: 1.0
+  singular: 100.0          # our weight, see stage I

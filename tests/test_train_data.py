@@ -1,0 +1,135 @@
+"""The loader: batch contract, clip geometry (re-anchoring, scale, crops), determinism and
+restart positions, corrupt shards."""
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline import geometry
+from train import targets
+from train.data import build_loader
+
+from .test_train_support import sample_shards
+
+KW = dict(clip_frames=(4, 6), stride_max=2, crop_sizes=[(56, 56), (42, 70)], zoom=(1.0, 1.3),
+          jitter={"prob": 1.0, "brightness": 0.5, "contrast": 0.5, "saturation": 0.5, "hue": 0.1})
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return sample_shards(tmp_path_factory)
+
+
+def test_batches_follow_the_contract(root):
+    loader = build_loader(shards=root / "kubric" / "train", batch_size=2, num_workers=0, seed=1,
+                          batches_per_epoch=3, **KW)
+    loader.set_position(0, 0)
+    batches = list(loader)
+    assert len(batches) == 3
+    for b in batches:
+        bs, s, h, w, _ = b["images"].shape
+        assert bs == 2 and 4 <= s <= 6 and (h, w) in ((56, 56), (42, 70)) and b["images"].dtype == torch.uint8
+        assert b["depth"].shape == (2, s, h, w) and b["instance_map"].shape == (2, h, w)
+        assert b["instance_se3"].shape[:2] == (2, s) and torch.all(b["motion"] == 1)
+        # World = the clip's first camera; the first frame's instance transforms are the identity.
+        assert torch.allclose(b["cam2world"][:, 0], torch.eye(4), atol=1e-5)
+        assert torch.allclose(b["instance_se3"][:, 0], torch.eye(4), atol=1e-5)
+        for i in range(2):
+            scale = geometry.normalise_depth_scene(b["depth"][i].numpy(), b["intrinsics"][i].numpy().astype(np.float64),
+                                                   b["cam2world"][i].numpy().astype(np.float64))
+            assert scale == pytest.approx(1.0, rel=1e-4)
+    assert len({tuple(b["episode"].tolist()) for b in batches}) == 3
+
+
+def test_crop_size_must_be_a_multiple_of_14(root):
+    with pytest.raises(ValueError, match="multiple of 14"):
+        build_loader(shards=root / "kubric" / "train", crop_sizes=[(50, 56)], batches_per_epoch=1)
+
+
+def test_dense_targets_reproject_onto_later_depth(root):
+    """GT tracks built on the device, projected with the cropped intrinsics and re-anchored
+    cameras, land where the later frame sees the same depth (visible static points)."""
+    loader = build_loader(shards=root / "kubric" / "train", batch_size=1, num_workers=0, seed=3,
+                          batches_per_epoch=2, **KW)
+    loader.set_position(0, 0)
+    for batch in loader:
+        tg = targets.prepare(batch, "cpu", jitter=False)
+        s = tg["depth"].shape[1]
+        t = s - 1
+        pts = tg["tracks"][0, t][tg["valid"][0, 0]]  # (n,3) world positions at frame t
+        w2c = torch.linalg.inv(tg["cam2world"][0, t])
+        cam = pts @ w2c[:3, :3].T + w2c[:3, 3]
+        k = tg["intrinsics"][0, t]
+        u = (cam[:, 0] / cam[:, 2] * k[0, 0] + k[0, 2]).round().long()
+        v = (cam[:, 1] / cam[:, 2] * k[1, 1] + k[1, 2]).round().long()
+        h, w = tg["depth"].shape[-2:]
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h) & (cam[:, 2] > 0)
+        seen = tg["depth"][0, t][v[inside], u[inside]]
+        rel = (seen - cam[inside, 2]).abs() / cam[inside, 2]
+        ok = rel[seen > 0]
+        assert ok.numel() > 100
+        assert (ok < 0.02).float().mean() > 0.8  # occlusions and edges take the rest
+        # Background does not move; foreground does.
+        bg, fg = tg["bg"][0], tg["fg"][0]
+        assert torch.allclose(tg["tracks"][0, :, bg], tg["points0"][0, bg].expand(s, -1, -1), atol=1e-5)
+        if fg.any():
+            assert (tg["tracks"][0, t, fg] - tg["points0"][0, fg]).norm(dim=-1).max() > 1e-3
+
+
+def test_colour_jitter_is_one_draw_per_clip():
+    frame = torch.rand(1, 1, 3, 8, 8)
+    images = frame.expand(1, 3, 3, 8, 8)
+    out = targets.colour_jitter(images, torch.tensor([[1.3, 0.8, 1.2, 0.05]]))
+    assert torch.allclose(out[:, 0], out[:, 2]) and not torch.allclose(out, images)
+    same = targets.colour_jitter(images, torch.tensor([[1.0, 1.0, 1.0, 0.0]]))
+    assert torch.allclose(same, images, atol=1e-5)
+    # Per clip of a batch: clip 1 keeps the identity draw, clip 0 its own.
+    pair = targets.colour_jitter(torch.cat([images, images]), torch.tensor([[1.3, 0.8, 1.2, 0.05], [1.0, 1.0, 1.0, 0.0]]))
+    assert torch.allclose(pair[0], out[0], atol=1e-6) and torch.allclose(pair[1], images[0], atol=1e-5)
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_restart_position_gives_identical_batches(root, workers):
+    loader = build_loader(shards=root / "kubric" / "train", batch_size=1, num_workers=workers, seed=5,
+                          batches_per_epoch=5, **KW)
+    loader.set_position(1, 0)
+    full = list(loader)
+    loader.set_position(1, 3)  # odd start: lanes must be re-assigned to workers
+    tail = list(loader)
+    assert [int(b["batch_index"]) for b in tail] == [3, 4]
+    for a, b in zip(full[3:], tail):
+        assert all(torch.equal(a[k], b[k]) for k in a)
+    loader.set_position(2, 0)
+    other = list(loader)
+    assert not torch.equal(other[0]["episode"], full[0]["episode"])
+
+
+def test_mixture_and_ranks_differ(root):
+    shards = {"a": root / "kubric" / "train", "b": root / "kubric" / "validation"}
+    seen = []
+    for rank in (0, 1):
+        loader = build_loader(shards=shards, weights={"a": 0.5, "b": 0.5}, batch_size=1, seed=0, rank=rank,
+                              world_size=2, batches_per_epoch=8, **KW)
+        loader.set_position(0, 0)
+        seen.append(list(loader))
+    ids = [torch.cat([b["episode"] for b in bs]) for bs in seen]
+    assert set(ids[0].tolist()).isdisjoint(ids[1].tolist())
+    differ = [x["images"].shape != y["images"].shape or not torch.equal(x["images"], y["images"]) for x, y in zip(*seen)]
+    assert sum(differ) >= 6
+    datasets = torch.cat([b["dataset"] for bs in seen for b in bs])
+    assert {0, 1} <= set(datasets.tolist())
+
+
+def test_corrupt_shards_are_skipped_and_counted(root, tmp_path):
+    folder = tmp_path / "mixed"
+    shutil.copytree(root / "kubric" / "train", folder)
+    (folder / "garbage.tar").write_bytes(b"this is not a tar file" * 100)
+    good = sorted(folder.glob("kubric-*.tar"))[0].read_bytes()
+    (folder / "truncated.tar").write_bytes(good[: len(good) // 3])
+    loader = build_loader(shards=folder, batch_size=1, seed=0, batches_per_epoch=12, **KW)
+    loader.set_position(0, 0)
+    with pytest.warns(UserWarning, match="skipping unreadable"):
+        batches = list(loader)
+    assert len(batches) == 12
+    assert sum(int(b["errors"]) for b in batches) > 0

@@ -1,0 +1,107 @@
+"""Single-process trainer: exact resume, stage transitions and freezing, the NaN guard."""
+import json
+
+import pytest
+import torch
+
+from model import checkpoint as model_ckpt
+from train import checkpointing, distributed, objective
+from train.run import main_plain
+from train.trainer import NonFiniteError, Trainer
+
+from .test_train_support import sample_shards, smoke_config
+
+FAST = ("validation.enabled=false", "trainer.threads=2")
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return sample_shards(tmp_path_factory)
+
+
+def _metrics(run_dir):
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_resume_is_exact_across_epochs_and_stages(root, tmp_path):
+    """Stopped at step 5 (mid-epoch, 2 loader workers) and restarted to step 10 (into stage II):
+    the losses equal those of one uninterrupted run."""
+    extra = (*FAST, "data.num_workers=2")
+    main_plain(smoke_config(root, tmp_path / "straight", "trainer.max_steps=10", *extra))
+    main_plain(smoke_config(root, tmp_path / "resumed", "trainer.max_steps=5", *extra))
+    assert [m["step"] for m in _metrics(tmp_path / "resumed")] == [1, 2, 3, 4, 5]
+    main_plain(smoke_config(root, tmp_path / "resumed", "trainer.max_steps=10", *extra))
+    a, b = _metrics(tmp_path / "straight"), _metrics(tmp_path / "resumed")
+    assert [m["step"] for m in b] == list(range(1, 11))
+    assert [m["stage"] for m in b] == ["I"] * 8 + ["II"] * 2
+    keys = ["loss", "dense_fg", "dense_bg", "entropy", "pseudo", "singular", "lr", "grad_norm"]
+    assert [[m[k] for k in keys] for m in a] == [[m[k] for k in keys] for m in b]
+    state = checkpointing.load_latest(tmp_path / "resumed" / "checkpoints")
+    assert state["step"] == 10 and state["stage"] == "II" and state["data_position"] == {
+        "epoch": 0, "batch": 2, "lanes": 2, "world_size": 1}
+    assert {"model", "optimizer", "rng", "schedule", "counters"} <= set(state)
+    kept = checkpointing.list_checkpoints(tmp_path / "resumed" / "checkpoints")
+    assert [p.name for p in kept] == ["step-00000005.pt", "step-00000008.pt", "step-00000010.pt"]
+
+
+def test_stages_freeze_by_pattern_and_start_from_previous_stage(root, tmp_path):
+    cfg = smoke_config(root, tmp_path / "run", *FAST, "curriculum.overrides.I.epochs=1")
+    trainer = Trainer(cfg, distributed.setup("cpu"))
+    seen = {}
+
+    def snapshot(model, prefix):
+        return {k: v.detach().clone() for k, v in model.state_dict().items() if k.startswith(prefix)}
+
+    def hook(tr, model, micro, info):
+        stage = tr.stage.name
+        seen.setdefault("steps", []).append(stage)
+        assert model.training
+        for name in ("trunk", "depth_head", "camera_head", "motion_encoder", "base_head", "motion_head"):
+            frozen = name in tr.stage.cfg["freeze"]
+            assert frozen == (name in tr.frozen)
+            sub = getattr(model, name)
+            assert sub.training is not frozen
+            assert all(p.requires_grad is not frozen for p in sub.parameters())
+        seen.setdefault(stage, []).append((snapshot(model, "trunk."), snapshot(model, "motion_head.")))
+
+    trainer.step_hook = hook
+    summary = trainer.run()
+    assert summary["step"] == 12 and seen["steps"] == ["I"] * 4 + ["II"] * 4 + ["III"] * 4
+    first, last = seen["I"][0], seen["I"][-1]
+    assert all(torch.equal(first[0][k], last[0][k]) for k in first[0])  # trunk frozen in stage I
+    assert any(not torch.equal(first[1][k], last[1][k]) for k in first[1])  # motion head trains
+    ckpts = tmp_path / "run" / "checkpoints"
+    stage2 = model_ckpt.load(ckpts / "stage-II.safetensors").state_dict()
+    # Stage III: motion modules frozen at stage II's final weights, the trunk now trains.
+    for k, v in seen["III"][-1][1].items():
+        assert torch.equal(v, stage2[k])
+    assert any(not torch.equal(seen["III"][-1][0][k], stage2[k]) for k in seen["III"][-1][0])
+    assert all((ckpts / f"stage-{n}.safetensors").exists() for n in ("I", "II", "III"))
+
+
+def test_nan_guard_skips_counts_and_stops(root, tmp_path, monkeypatch):
+    compute = objective.compute
+    calls = {"n": 0}
+
+    def flaky(out, tg, cfg):
+        calls["n"] += 1
+        loss, terms = compute(out, tg, cfg)
+        return (loss * float("nan"), terms) if calls["n"] == 2 else (loss, terms)
+
+    monkeypatch.setattr(objective, "compute", flaky)
+    cfg = smoke_config(root, tmp_path / "nan", *FAST, "trainer.max_steps=3")
+    trainer = Trainer(cfg, distributed.setup("cpu"))
+    params = []
+    trainer.step_hook = lambda tr, model, micro, info: params.append(
+        {k: v.detach().clone() for k, v in model.named_parameters() if v.requires_grad})
+    summary = trainer.run()
+    assert summary["nan_skips"] == 1
+    m = _metrics(tmp_path / "nan")
+    assert [x["skipped"] for x in m] == [False, True, False] and m[1]["loss"] is None and m[2]["nan_skips"] == 1
+    assert all(torch.equal(params[0][k], params[1][k]) for k in params[0])  # the bad step changed nothing
+    assert any(not torch.equal(params[1][k], params[2][k]) for k in params[1])
+
+    monkeypatch.setattr(objective, "compute", lambda out, tg, cfg: (compute(out, tg, cfg)[0] * float("inf"), {}))
+    cfg = smoke_config(root, tmp_path / "nan2", *FAST, "trainer.max_nan_skips=2")
+    with pytest.raises(NonFiniteError, match="3 consecutive steps"):
+        Trainer(cfg, distributed.setup("cpu")).run()

@@ -1,0 +1,163 @@
+"""One training clip from one decoded shard window (runs in loader workers, numpy only).
+
+Clip sampling inside the window (length given per batch, stride drawn), crop/resize at a size
+that is a multiple of 14 with intrinsics, tracks and maps updated, re-anchoring to the clip's
+first camera and re-normalising the scale, all through `pipeline.geometry`. Per-pixel targets
+(dense tracks, dense SE(3)) are *not* built here: the trainer builds them on its device from
+`instance_map` + `instance_se3` + depth (train/targets.py).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline import geometry
+
+MOTION_IDS = {"none": 0, "dense_rigid": 1, "sparse_tracks": 2}
+
+
+@dataclass(frozen=True)
+class ClipSpec:
+    """What one batch shares: frame count and crop size; the rest is drawn per clip."""
+
+    frames: int
+    height: int
+    width: int
+
+
+class ClipError(ValueError):
+    """A window cannot give the requested clip (too short, no valid depth)."""
+
+
+def choose_frames(length: int, frames: int, stride_max: int, rng: np.random.Generator,
+                  fixed_start: bool) -> np.ndarray:
+    """Frame indices: `frames` frames at one stride drawn from 1..min(stride_max, fit) (as the
+    released loader does), starting anywhere the clip fits unless `fixed_start`."""
+    if length < frames:
+        raise ClipError(f"window has {length} frames, clip needs {frames}")
+    fit = (length - 1) // max(frames - 1, 1)
+    stride = int(rng.integers(1, max(1, min(stride_max, fit)) + 1))
+    last_start = length - 1 - (frames - 1) * stride
+    start = 0 if fixed_start else int(rng.integers(0, last_start + 1))
+    return start + stride * np.arange(frames)
+
+
+def crop_map(src_hw, dst_hw, zoom: tuple[float, float], rng: np.random.Generator, centre: bool):
+    """(resized size, PixelMap source -> crop): cover-resize by a random zoom >= 1, then crop."""
+    h, w = src_hw
+    cover = max(dst_hw[0] / h, dst_hw[1] / w)
+    s = cover * (1.0 if centre else float(rng.uniform(zoom[0], zoom[1])))
+    rh, rw = max(dst_hw[0], math.ceil(h * s - 1e-9)), max(dst_hw[1], math.ceil(w * s - 1e-9))
+    base = geometry.resize_map((h, w), (rh, rw))
+    if centre:
+        y0, x0 = (rh - dst_hw[0]) // 2, (rw - dst_hw[1]) // 2
+    else:
+        y0, x0 = int(rng.integers(0, rh - dst_hw[0] + 1)), int(rng.integers(0, rw - dst_hw[1] + 1))
+    return (rh, rw), (y0, x0), geometry.PixelMap(base.sx, base.sy, base.ox - x0, base.oy - y0)
+
+
+def jitter_params(cfg: dict, rng: np.random.Generator, augment: bool) -> np.ndarray:
+    """One colour-jitter draw per clip [brightness, contrast, saturation, hue] (identity = 1,1,1,0);
+    applied to every frame on the training device (train/targets.py)."""
+    if not augment or rng.random() >= cfg.get("prob", 1.0):
+        return np.array([1.0, 1.0, 1.0, 0.0], np.float32)
+    b, c, s, h = (cfg.get(k, 0.0) for k in ("brightness", "contrast", "saturation", "hue"))
+    return np.array([rng.uniform(1 - b, 1 + b), rng.uniform(1 - c, 1 + c),
+                     rng.uniform(1 - s, 1 + s), rng.uniform(-h, h)], np.float32)
+
+
+def make_clip(sample: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True) -> dict:
+    """Decoded window (pipeline.shards.decode_sample) -> fixed-shape numpy clip."""
+    meta = sample["meta"]
+    motion = meta["motion"]
+    idx = choose_frames(sample["rgb"].shape[0], spec.frames, int(cfg.get("stride_max", 1)), rng,
+                        fixed_start=(motion == "dense_rigid" or not augment))
+    # The instance map exists for window frame 0 only, so dense-rigid clips start there.
+    f0 = int(idx[0])
+    h, w = sample["rgb"].shape[1:3]
+    (rh, rw), (y0, x0), pm = crop_map((h, w), (spec.height, spec.width), tuple(cfg.get("zoom", (1.0, 1.0))),
+                                      rng, centre=not augment)
+    rgb = sample["rgb"][idx]
+    if (rh, rw) != (h, w):
+        rgb = np.stack([geometry.resize_rgb(f, (rh, rw)) for f in rgb])
+    rgb = np.ascontiguousarray(rgb[:, y0:y0 + spec.height, x0:x0 + spec.width])
+    depth = geometry.resize_nearest(sample["depth"][idx], pm, (spec.height, spec.width), row_axis=1)
+    intrinsics = np.stack([pm.apply_to_intrinsics(k.astype(np.float64)) for k in sample["intrinsics"][idx]])
+
+    # Re-anchor: the clip's world is its first camera.
+    anchor = geometry.invert_se3(sample["cam2world"][f0].astype(np.float64))
+    cam2world = anchor @ sample["cam2world"][idx].astype(np.float64)
+    try:
+        scale = geometry.normalise_depth_scene(depth, intrinsics, cam2world)
+    except ValueError as exc:
+        raise ClipError(str(exc)) from exc
+    norm = geometry.scale_transform(scale)
+    cam2world = norm @ cam2world @ np.linalg.inv(norm)  # translations / scale
+    depth = depth / scale
+
+    out = {"images": rgb, "depth": depth.astype(np.float32), "intrinsics": intrinsics.astype(np.float32),
+           "cam2world": cam2world.astype(np.float32), "motion": MOTION_IDS[motion],
+           "scale": float(meta.get("scale_factor", 1.0)) * scale,
+           "jitter": jitter_params(cfg.get("jitter", {}), rng, augment)}
+    if motion == "dense_rigid":
+        # Conjugate into the clip world and scale: T' = N A T A^-1 N^-1 (A = I for f0 = 0).
+        conj = norm @ anchor
+        se3 = conj @ sample["instance_se3"][idx].astype(np.float64) @ np.linalg.inv(conj)
+        out["instance_map"] = geometry.resize_nearest(sample["instance_map"], pm, (spec.height, spec.width))
+        out["instance_se3"] = se3.astype(np.float32)
+    if motion == "sparse_tracks":
+        out.update(_tracks(sample, idx, pm, anchor, scale, spec, rng, int(cfg.get("max_tracks", 1024))))
+    return out
+
+
+def _tracks(sample, idx, pm, anchor, scale, spec, rng, max_tracks):
+    """Sparse tracks of the clip: source pixels at the clip's first frame, world re-anchored."""
+    f0 = int(idx[0])
+    xyz = sample["track_xyz"].astype(np.float64)
+    valid = sample["track_valid"].astype(bool)
+    vis = sample["track_vis"].astype(bool)
+    if f0 == 0:
+        uv = sample["track_uv"].astype(np.float64)
+    else:
+        uv, _ = geometry.world_to_pixels(xyz[f0], sample["cam2world"][f0], sample["intrinsics"][f0])
+    uv = pm.to_sample(uv)
+    inside = (uv[:, 0] >= -0.5) & (uv[:, 0] < spec.width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < spec.height - 0.5)
+    # Supervise a track only if it is seen at the source frame inside the crop (released rule).
+    keep = np.flatnonzero(inside & valid[f0] & vis[f0])
+    if keep.size > max_tracks:
+        keep = np.sort(rng.choice(keep, max_tracks, replace=False))
+    n = keep.size
+    out_uv = np.zeros((max_tracks, 2), np.float32)
+    out_xyz = np.zeros((len(idx), max_tracks, 3), np.float32)
+    out_valid = np.zeros((len(idx), max_tracks), bool)
+    out_vis = np.zeros((len(idx), max_tracks), bool)
+    out_uv[:n] = uv[keep]
+    out_xyz[:, :n] = geometry.apply_se3(anchor, xyz[idx][:, keep]) / scale
+    out_valid[:, :n] = valid[idx][:, keep]
+    out_vis[:, :n] = vis[idx][:, keep]
+    return {"track_uv": out_uv, "track_xyz": out_xyz, "track_valid": out_valid, "track_vis": out_vis}
+
+
+def collate(clips: list[dict], frames: int, height: int, width: int, max_tracks: int) -> dict:
+    """Stack clips into numpy arrays; absent motion annotations become identity/zero padding."""
+    b = len(clips)
+    k1 = max([c["instance_se3"].shape[1] for c in clips if "instance_se3" in c] or [1])
+    batch = {name: np.stack([c[name] for c in clips]) for name in ("images", "depth", "intrinsics", "cam2world", "jitter")}
+    batch["motion"] = np.array([c["motion"] for c in clips], np.int64)
+    batch["scale"] = np.array([c["scale"] for c in clips], np.float32)
+    batch["instance_map"] = np.zeros((b, height, width), np.int64)
+    batch["instance_se3"] = np.tile(np.eye(4, dtype=np.float32), (b, frames, k1, 1, 1))
+    batch["track_uv"] = np.zeros((b, max_tracks, 2), np.float32)
+    batch["track_xyz"] = np.zeros((b, frames, max_tracks, 3), np.float32)
+    batch["track_valid"] = np.zeros((b, frames, max_tracks), bool)
+    batch["track_vis"] = np.zeros((b, frames, max_tracks), bool)
+    for i, c in enumerate(clips):
+        if "instance_se3" in c:
+            batch["instance_map"][i] = c["instance_map"]
+            batch["instance_se3"][i, :, : c["instance_se3"].shape[1]] = c["instance_se3"]
+        if "track_uv" in c:
+            for name in ("track_uv", "track_xyz", "track_valid", "track_vis"):
+                batch[name][i] = c[name]
+    return batch

@@ -1,0 +1,253 @@
+"""The training loader: resampled WebDataset streams per dataset, mixed by weight, cut into clips.
+
+Determinism (so a resumed run continues exactly):
+
+* An epoch on one rank is `batches_per_epoch` batches. Batch i of the epoch belongs to *lane*
+  i % L (L = max(1, num_workers)). A lane is a deterministic stream seeded by
+  (seed, rank, lane, epoch): its shard draws (with replacement, per dataset), its shuffle buffer
+  and its dataset mix come from its own generators, and each batch's clip parameters come from
+  a generator keyed by the batch index. Nothing depends on pids, time or worker scheduling.
+* PyTorch's DataLoader hands batches out round robin starting at worker 0. To restart at batch
+  n0, worker w serves lane (n0 + w) % L after re-running (decoding included, so skipped corrupt
+  samples are skipped identically) the batches that lane produced before n0. The position of a
+  run is therefore just (epoch, n0), stored in its checkpoints.
+* Every rank runs the same number of batches per epoch, so DDP never waits on an exhausted rank.
+
+Corrupt or unreadable shards/samples are skipped with a warning; each batch carries `errors`, the
+number of failures its lane met since its previous batch, so the trainer can count them.
+"""
+from __future__ import annotations
+
+import warnings
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, IterableDataset, get_worker_info
+
+from pipeline import shards as shard_io
+
+from .clips import ClipError, ClipSpec, collate, make_clip
+
+PATCH = 14
+
+
+@dataclass
+class LoaderConfig:
+    shards: dict  # dataset name -> shard spec (path, folder, URL, brace pattern, or a list)
+    weights: dict  # dataset name -> mixing weight
+    clip_frames: tuple[int, int] = (12, 24)
+    stride_max: int = 1
+    crop_sizes: list = field(default_factory=lambda: [(294, 518)])
+    zoom: tuple[float, float] = (1.0, 1.0)
+    jitter: dict = field(default_factory=dict)
+    max_tracks: int = 1024
+    batch_size: int = 1
+    num_workers: int = 0
+    seed: int = 0
+    rank: int = 0
+    world_size: int = 1
+    batches_per_epoch: int = 100
+    shuffle_buffer: int = 8
+    augment: bool = True
+
+    def clip_cfg(self) -> dict:
+        return {"stride_max": self.stride_max, "zoom": self.zoom, "jitter": self.jitter, "max_tracks": self.max_tracks}
+
+
+def expand_shards(spec) -> list[str]:
+    """Paths, folders (recursive *.tar), URLs and brace patterns -> a list of shard URLs."""
+    import braceexpand
+
+    items = [spec] if isinstance(spec, str) or not hasattr(spec, "__iter__") else list(spec)
+    urls: list[str] = []
+    for item in items:
+        for one in braceexpand.braceexpand(str(item)):
+            if "://" in one or one.startswith("pipe:"):
+                urls.append(one)
+            elif Path(one).exists():
+                urls.extend(shard_io.shard_paths(one))
+            else:
+                raise FileNotFoundError(f"no shard or folder {one}")
+    return urls
+
+
+def _rng(*key: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(k) for k in key]))
+
+
+class _Failures:
+    """Counts (and warns about) unreadable shards and samples of one lane."""
+
+    def __init__(self, limit: int = 200):
+        self.count = 0
+        self.in_a_row = 0
+        self.limit = limit
+
+    def ok(self) -> None:
+        self.in_a_row = 0
+
+    def __call__(self, exn: Exception) -> bool:
+        self.count += 1
+        self.in_a_row += 1
+        if self.in_a_row > self.limit:
+            raise RuntimeError(f"{self.in_a_row} failures in a row reading shards; last: {exn}") from exn
+        warnings.warn(f"skipping unreadable shard data: {type(exn).__name__}: {str(exn)[:200]}", stacklevel=2)
+        return True
+
+
+def _raw_stream(urls: list[str], rng: np.random.Generator, buffer: int, failures: _Failures) -> Iterator[dict]:
+    """Endless raw samples: shards drawn with replacement, a small seeded shuffle buffer."""
+    from webdataset.tariterators import tarfile_samples
+
+    def shard_draws():
+        while True:
+            yield {"url": urls[int(rng.integers(len(urls)))]}
+
+    pool: list[dict] = []
+    for raw in tarfile_samples(shard_draws(), handler=failures):
+        if "__key__" not in raw or len(raw) <= 2:
+            failures(ValueError(f"empty sample {raw.get('__key__')!r}"))
+            continue
+        raw = {k: v for k, v in raw.items() if not k.startswith("__url") and k != "__local_path__"}
+        if len(pool) < buffer:
+            pool.append(raw)
+            continue
+        j = int(rng.integers(len(pool)))
+        pool[j], raw = raw, pool[j]
+        yield raw
+
+
+class ClipStream(IterableDataset):
+    """Batches (dicts of tensors) of one rank for one epoch, from a given batch index on."""
+
+    def __init__(self, cfg: LoaderConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.names = sorted(cfg.shards)
+        self.urls = {n: expand_shards(cfg.shards[n]) for n in self.names}
+        for name, urls in self.urls.items():
+            if not urls:
+                raise FileNotFoundError(f"no shards for dataset {name!r} in {cfg.shards[name]!r}")
+        w = np.array([float(cfg.weights.get(n, 1.0)) for n in self.names])
+        if (w < 0).any() or w.sum() <= 0:
+            raise ValueError(f"mixing weights must be >= 0 with a positive sum, got {cfg.weights}")
+        self.probs = w / w.sum()
+        lo, hi = cfg.clip_frames
+        if not 1 <= lo <= hi:
+            raise ValueError(f"clip_frames must be (min, max) with 1 <= min <= max, got {cfg.clip_frames}")
+        for hw in cfg.crop_sizes:
+            if hw[0] % PATCH or hw[1] % PATCH:
+                raise ValueError(f"crop size {tuple(hw)} is not a multiple of {PATCH}")
+        self.lanes = max(1, cfg.num_workers)
+        self.epoch = 0
+        self.start = 0
+
+    def set_position(self, epoch: int, start: int) -> None:
+        self.epoch, self.start = int(epoch), int(start)
+
+    def batch_spec(self, index: int) -> tuple[ClipSpec, np.random.Generator]:
+        c = self.cfg
+        rng = _rng(c.seed, c.rank, self.epoch, 3, index)
+        frames = int(rng.integers(c.clip_frames[0], c.clip_frames[1] + 1))
+        hw = c.crop_sizes[int(rng.integers(len(c.crop_sizes)))]
+        return ClipSpec(frames, int(hw[0]), int(hw[1])), rng
+
+    def episode_ids(self, index: int) -> np.ndarray:
+        """Globally unique ids of the clips of batch `index` (epoch-major, ranks interleaved)."""
+        c = self.cfg
+        per_epoch = c.batches_per_epoch * c.world_size * c.batch_size
+        first = self.epoch * per_epoch + (index * c.world_size + c.rank) * c.batch_size
+        return np.arange(first, first + c.batch_size, dtype=np.int64)
+
+    def lane_batches(self, lane: int) -> Iterator[dict]:
+        """Every batch of `lane` in this epoch, from the lane's first batch on (as numpy)."""
+        c = self.cfg
+        failures = _Failures()
+        streams = {n: _raw_stream(self.urls[n], _rng(c.seed, c.rank, lane, self.epoch, 1, d),
+                                  c.shuffle_buffer, failures)
+                   for d, n in enumerate(self.names)}
+        mix = _rng(c.seed, c.rank, lane, self.epoch, 2)
+        reported = 0
+        for index in range(lane, c.batches_per_epoch, self.lanes):
+            spec, rng = self.batch_spec(index)
+            clips, dataset_ids = [], []
+            while len(clips) < c.batch_size:
+                d = int(mix.choice(len(self.names), p=self.probs))
+                raw = next(streams[self.names[d]])
+                try:
+                    clips.append(make_clip(shard_io.decode_sample(raw), spec, rng, c.clip_cfg(), c.augment))
+                    dataset_ids.append(d)
+                    failures.ok()
+                except (shard_io.SchemaError, ClipError, ValueError, KeyError, OSError) as exn:
+                    failures(exn)
+            batch = collate(clips, spec.frames, spec.height, spec.width, c.max_tracks)
+            batch["dataset"] = np.array(dataset_ids, np.int64)
+            batch["episode"] = self.episode_ids(index)
+            batch["batch_index"] = np.array(index, np.int64)
+            batch["errors"] = np.array(failures.count - reported, np.int64)
+            reported = failures.count
+            yield batch
+
+    def __iter__(self) -> Iterator[dict]:
+        info = get_worker_info()
+        worker = info.id if info is not None else 0
+        workers = info.num_workers if info is not None else 1
+        if workers != self.lanes:
+            raise RuntimeError(f"stream built for {self.lanes} lanes runs on {workers} workers")
+        lane = (self.start + worker) % self.lanes
+        for batch in self.lane_batches(lane):
+            if int(batch["batch_index"]) >= self.start:
+                yield {k: torch.from_numpy(np.asarray(v)) for k, v in batch.items()}
+
+
+class Loader:
+    """Iterable over one epoch of batches; `set_position(epoch, start)` before each pass."""
+
+    def __init__(self, cfg: LoaderConfig):
+        self.cfg = cfg
+        self.stream = ClipStream(cfg)
+        self.dataset_names = self.stream.names
+
+    def set_position(self, epoch: int, start: int = 0) -> None:
+        self.stream.set_position(epoch, start)
+
+    def __len__(self) -> int:
+        return self.cfg.batches_per_epoch - self.stream.start
+
+    def __iter__(self) -> Iterator[dict]:
+        c = self.cfg
+        if c.num_workers == 0:
+            return iter(self.stream)
+        # Not persistent: each epoch's workers get the current position (and a fresh lane state).
+        return iter(DataLoader(self.stream, batch_size=None, num_workers=c.num_workers,
+                               prefetch_factor=2, persistent_workers=False))
+
+
+def build_loader(cfg: LoaderConfig | Mapping | None = None, **kwargs) -> Loader:
+    """`build_loader(shards=..., clip_frames=(min, max), batch_size=..., num_workers=..., seed=...)`
+    or `build_loader(config)`; `shards` is one spec or {name: spec} with `weights` {name: w}.
+
+    Iterating gives one epoch (`batches_per_epoch` batches) of dicts of tensors: images uint8
+    (B,S,H,W,3), depth (B,S,H,W), intrinsics (B,S,3,3), cam2world (B,S,4,4) (world = clip's first
+    camera, mean point distance 1), motion (B,) (0 none, 1 dense rigid, 2 sparse tracks),
+    instance_map (B,H,W), instance_se3 (B,S,K+1,4,4), track_uv (B,N,2), track_xyz (B,S,N,3),
+    track_valid/track_vis (B,S,N), jitter (B,4), scale (B,), dataset (B,), episode (B,), errors.
+    """
+    if cfg is not None and not isinstance(cfg, LoaderConfig):
+        kwargs = {**dict(cfg), **kwargs}
+        cfg = None
+    if cfg is None:
+        shards = kwargs.pop("shards")
+        if not isinstance(shards, Mapping):
+            shards = {"default": shards}
+        kwargs.setdefault("weights", {n: 1.0 for n in shards})
+        for key in ("clip_frames", "zoom"):
+            if key in kwargs:
+                kwargs[key] = tuple(kwargs[key])
+        if "crop_sizes" in kwargs:
+            kwargs["crop_sizes"] = [tuple(hw) for hw in kwargs["crop_sizes"]]
+        cfg = LoaderConfig(shards=dict(shards), **kwargs)
+    return Loader(cfg)

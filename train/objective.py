@@ -1,0 +1,78 @@
+"""L = lambda_geo L_geo + lambda_point L_point + lambda_base L_base (paper §3.4) from the terms of
+train/losses.py, with the per-term weights of the stage config (`loss:` in conf/stage/*.yaml).
+
+A term whose weight is 0 is not computed; a term whose data is absent from the batch (no dense
+or no sparse clip) is 0. Dense terms use the dense clips of the batch, sparse terms the track
+clips, geometry terms every clip.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+
+from model.camera import unproject
+
+from . import losses
+
+DEFAULTS = {
+    "lambda_geo": 1.0, "lambda_point": 1.0, "lambda_base": 1.0,
+    "depth": 0.0, "camera": 0.0, "scale": 0.0,
+    "dense": 0.0, "alpha": 1.0, "sparse": 0.0,
+    "entropy": 0.0, "pseudo": 0.0, "singular": 0.0,
+    "point_error": "mse",
+}
+
+
+def compute(out, tg: dict, cfg: Mapping | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """(total loss, {term: unweighted value}) for model outputs `out` and targets `tg`
+    (train/targets.py)."""
+    c = {**DEFAULTS, **dict(cfg or {})}
+    kind = c["point_error"]
+    zero = out["weights"].sum() * 0.0
+    terms: dict[str, torch.Tensor] = {}
+    height, width = tg["depth"].shape[-2:]
+    if c["depth"]:
+        terms["depth"] = losses.depth_loss(out["depth"], tg["depth"], tg["valid"])
+    if c["camera"]:
+        terms["camera"] = losses.camera_loss(out["cam2world"], out["intrinsics"], tg["cam2world"],
+                                             tg["intrinsics"], height, width)
+    if c["scale"]:
+        depth0 = out["depth"][:, 0]
+        # P0 of the prediction in camera 0: the mean distance to camera 0 does not depend on pose.
+        terms["scale"] = losses.scale_loss(unproject(depth0, out["intrinsics"][:, 0]), tg["valid"][:, 0])
+    dense = tg["has_dense"]
+    if dense.any() and (c["dense"] or c["singular"]):
+        d = dense.nonzero()[:, 0]
+        if c["dense"]:
+            terms["dense_fg"], terms["dense_bg"] = losses.dense_point_loss(
+                out["tracks"][d], tg["tracks"][d], tg["fg"][d], tg["bg"][d], kind)
+        if c["singular"]:
+            terms["singular"] = losses.singularity_loss(out["weights"][d], out["twists"][d],
+                                                        tg["translations"][d], tg["fg"][d], kind)
+    sparse = tg["has_tracks"]
+    if sparse.any() and c["sparse"]:
+        s = sparse.nonzero()[:, 0]
+        terms["sparse"] = losses.sparse_point_loss(out["tracks"][s], tg["track_uv"][s], tg["track_xyz"][s],
+                                                   tg["track_valid"][s], kind)
+    if c["entropy"]:
+        # Dense clips: foreground and background means added (released); others: all valid pixels.
+        ent = zero
+        if dense.any():
+            d = dense.nonzero()[:, 0]
+            ent = ent + losses.entropy_loss(out["weights"][d], tg["fg"][d]) + losses.entropy_loss(out["weights"][d], tg["bg"][d])
+        if (~dense).any():
+            o = (~dense).nonzero()[:, 0]
+            ent = ent + losses.entropy_loss(out["weights"][o], tg["valid"][o, 0])
+        terms["entropy"] = ent
+    if c["pseudo"]:
+        terms["pseudo"] = losses.pseudo_background_loss(out["weights"], tg["valid"][:, 0])
+
+    def get(name):
+        return terms.get(name, zero)
+
+    geo = c["depth"] * get("depth") + c["camera"] * get("camera") + c["scale"] * get("scale")
+    point = c["dense"] * (get("dense_fg") + c["alpha"] * get("dense_bg")) + c["sparse"] * get("sparse")
+    base = c["entropy"] * get("entropy") + c["pseudo"] * get("pseudo") + c["singular"] * get("singular")
+    total = c["lambda_geo"] * geo + c["lambda_point"] * point + c["lambda_base"] * base
+    return total, terms

@@ -1,0 +1,52 @@
+"""`python -m train.run [curriculum=smoke] [stage=II] [model=tiny] [data.root=PATH] [run_dir=PATH]
+[trainer.max_steps=N] [trainer.seed=N]`; under torchrun every rank runs this, rank 0 writes.
+
+Re-running the same command resumes from the newest checkpoint in run_dir/checkpoints.
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+import hydra
+import torch
+from omegaconf import DictConfig
+
+from . import config as train_config
+from . import distributed
+
+
+def main_plain(cfg: dict) -> dict:
+    """Run a resolved config (train.config.resolve) in this process (one rank)."""
+    from .trainer import Trainer
+
+    if cfg["trainer"].get("threads"):
+        torch.set_num_threads(int(cfg["trainer"]["threads"]))
+    dist = distributed.setup(cfg["trainer"].get("device", "auto"))
+    try:
+        sample = cfg["data"].get("sample")
+        if sample:
+            from .sample_shards import ensure_sample_shards
+
+            if dist.is_main:
+                ensure_sample_shards(cfg["data"]["root"], sample)
+            dist.barrier()
+        summary = Trainer(cfg, dist).run()
+        if dist.is_main:
+            print(f"done: step {summary['step']}/{summary['total_steps']}, {summary['nan_skips']} skipped steps, "
+                  f"{summary['data_errors']} data errors; outputs in {cfg['run_dir']}", flush=True)
+        return summary
+    finally:
+        distributed.teardown()
+
+
+@hydra.main(config_path="../conf", config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    main_plain(train_config.resolve(cfg))
+
+
+if __name__ == "__main__":
+    if int(os.environ.get("RANK", "0")) != 0:
+        # Only rank 0 lets Hydra write its output folder and logs.
+        sys.argv += ["hydra.output_subdir=null", "hydra/job_logging=disabled", "hydra/hydra_logging=disabled"]
+    main()
