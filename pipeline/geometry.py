@@ -267,19 +267,22 @@ def normalise_depth_scene(depth: np.ndarray, intrinsics: np.ndarray, cam2world: 
     """The scale factor s of design.md: mean distance of all valid depth points to the origin.
 
     With p = z * ray and the pose (R, t): |R p + t|^2 = z^2 |ray|^2 + 2 z ray.(R^T t) + |t|^2, so
-    a frame costs a few (H,W) operations and no (S,H,W,3) array is built.
+    a frame costs a few (H,W) float32 operations and no (S,H,W,3) array is built; the sum is
+    accumulated in float64.
     """
     total, count = 0.0, 0
-    rays, rays_k = None, None
+    rays = ray_sq = rays_k = None
     for d, k, c2w in zip(depth, intrinsics, cam2world):
         if rays_k is None or not np.array_equal(k, rays_k):
-            rays, rays_k = camera_rays(k, *d.shape), k
-        valid = d > 0
-        z = d[valid].astype(np.float64)
-        ray = rays[valid]
-        offset = c2w[:3, :3].T @ c2w[:3, 3]
-        sq = z * z * (ray * ray).sum(1) + 2 * z * (ray @ offset) + c2w[:3, 3] @ c2w[:3, 3]
-        total += float(np.sqrt(np.maximum(sq, 0)).sum())
+            rays_k = k
+            rays = camera_rays(np.asarray(k, np.float64), *d.shape).astype(np.float32)
+            ray_sq = (rays * rays).sum(-1)
+        c2w = np.asarray(c2w, np.float64)
+        offset = (c2w[:3, :3].T @ c2w[:3, 3]).astype(np.float32)
+        z = np.asarray(d, np.float32)
+        sq = z * z * ray_sq + 2 * z * (rays @ offset) + np.float32(c2w[:3, 3] @ c2w[:3, 3])
+        valid = z > 0
+        total += float(np.sqrt(np.maximum(sq[valid], 0)).sum(dtype=np.float64))
         count += int(valid.sum())
     if count == 0:
         raise ValueError("no valid points to normalise the scale with")

@@ -84,12 +84,16 @@ def encode_depth(depth: np.ndarray) -> tuple[list[bytes], dict]:
 
 
 def decode_depth(frames: list[bytes], params: dict) -> np.ndarray:
+    """Per-frame PNG codes -> (S,H,W) float32 depth. float32 is exact enough: its rounding
+    (6e-8 relative) is far below the code's step (< 1e-4), and it is ~3x faster than float64."""
     if params.get("kind") != "log16":
         raise SchemaError(f"unknown depth encoding {params.get('kind')!r}")
-    codes = np.stack([decode_image(f, "depth") for f in frames]).astype(np.float64)
-    span = np.log(params["z_max"]) - np.log(params["z_min"])
-    depth = np.exp(np.log(params["z_min"]) + (codes - 1) / (DEPTH_CODE_MAX - 1) * span)
-    return np.where(codes > 0, depth, 0.0).astype(np.float32)
+    codes = np.stack([decode_image(f, "depth") for f in frames])
+    log_min = np.float32(np.log(params["z_min"]))
+    step = np.float32((np.log(params["z_max"]) - np.log(params["z_min"])) / (DEPTH_CODE_MAX - 1))
+    depth = np.exp(log_min + (codes.astype(np.float32) - 1) * step)
+    depth[codes == 0] = 0.0
+    return depth
 
 
 # --------------------------------------------------------------------------- encode / decode
@@ -160,8 +164,8 @@ def encode_sample(sample: Sample, jpeg_quality: int = 95) -> dict[str, bytes]:
     return out
 
 
-def decode_sample(raw: dict) -> dict:
-    """{member name: bytes} (as WebDataset yields it) -> the decoded sample dict of the public API."""
+def decode_meta(raw: dict) -> dict:
+    """The checked meta.json of an undecoded sample (cheap: no image is decoded)."""
     key = raw.get("__key__", "?")
     if "meta.json" not in raw:
         raise SchemaError(f"sample {key}: no meta.json")
@@ -169,20 +173,40 @@ def decode_sample(raw: dict) -> dict:
     version = meta.get("schema_version")
     if version != SCHEMA_VERSION:
         raise SchemaError(f"sample {key}: schema version {version}, this code reads {SCHEMA_VERSION}")
+    return meta
+
+
+def decode_sample(raw: dict, frames: Iterable[int] | None = None) -> dict:
+    """{member name: bytes} (as WebDataset yields it) -> the decoded sample dict of the public API.
+
+    `frames` (window frame indices, in the order wanted) decodes only those frames: every per-frame
+    array is taken at them, and `meta["frame_indices"]` follows. The world, the instance map and
+    the sparse tracks' frame-0 pixels stay those of the window's first frame; a caller that
+    starts elsewhere re-anchors (train/clips.py does).
+    """
+    key = raw.get("__key__", "?")
+    meta = decode_meta(raw)
     s = meta["num_frames"]
+    idx = np.arange(s) if frames is None else np.asarray(list(frames), dtype=np.int64)
+    if idx.size == 0 or idx.min() < 0 or idx.max() >= s:
+        raise ValueError(f"sample {key}: frames {idx.tolist()} outside 0..{s - 1}")
     try:
-        rgb = np.stack([decode_image(raw[f"rgb.{t:03d}.jpg"], f"{key} rgb {t}") for t in range(s)])
-        depth = decode_depth([raw[f"depth.{t:03d}.png"] for t in range(s)], meta["depth_encoding"])
+        rgb = np.stack([decode_image(raw[f"rgb.{t:03d}.jpg"], f"{key} rgb {t}") for t in idx])
+        depth = decode_depth([raw[f"depth.{t:03d}.png"] for t in idx], meta["depth_encoding"])
+        intrinsics, cam2world = _from_npy(raw["intrinsics.npy"]), _from_npy(raw["cam2world.npy"])
     except KeyError as exc:
         raise SchemaError(f"sample {key}: missing member {exc.args[0]}") from exc
+    if frames is not None:
+        meta = dict(meta, frame_indices=[meta["frame_indices"][t] for t in idx], num_frames=int(idx.size))
     out = {"__key__": key, "meta": meta, "rgb": rgb, "depth": depth,
-           "intrinsics": _from_npy(raw["intrinsics.npy"]), "cam2world": _from_npy(raw["cam2world.npy"])}
+           "intrinsics": intrinsics[idx], "cam2world": cam2world[idx]}
     if "instance_map.png" in raw:
         out["instance_map"] = decode_image(raw["instance_map.png"], f"{key} instance_map").astype(np.int64)
-        out["instance_se3"] = _from_npy(raw["instance_se3.npy"])
+        out["instance_se3"] = _from_npy(raw["instance_se3.npy"])[idx]
     for name in ("track_uv", "track_xyz", "track_valid", "track_vis"):
         if f"{name}.npy" in raw:
-            out[name] = _from_npy(raw[f"{name}.npy"])
+            array = _from_npy(raw[f"{name}.npy"])
+            out[name] = array if name == "track_uv" else array[idx]
     return out
 
 

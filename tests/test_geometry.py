@@ -129,4 +129,4 @@ def test_scale_normalisation_gives_mean_one():
     c2w_n = c2w.copy()
     c2w_n[:, :3, 3] /= s
     pts = geo.depth_points_in_world(depth / s, k, c2w_n)
-    assert geo.mean_point_distance(pts, depth > 0) == pytest.approx(1.0, rel=1e-9)
+    assert geo.mean_point_distance(pts, depth > 0) == pytest.approx(1.0, rel=1e-6)  # float32 per-pixel terms

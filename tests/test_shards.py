@@ -105,3 +105,16 @@ def test_dense_tracks_apply_instance_motion():
     np.testing.assert_allclose(tracks[2][m], p0[m] + decoded["instance_se3"][2, 1, :3, 3], atol=1e-5)
     np.testing.assert_allclose(tracks[2][decoded["instance_map"] == 0], p0[decoded["instance_map"] == 0])
     assert shards.moving_mask(decoded).sum() == m.sum()
+
+
+def test_decoding_a_subset_of_frames_matches_the_full_decode():
+    raw = shards.encode_sample(make_sample(s=3))
+    full = shards.decode_sample(raw)
+    part = shards.decode_sample(raw, frames=[0, 2])
+    for name in ("rgb", "depth", "intrinsics", "cam2world", "instance_se3"):
+        np.testing.assert_array_equal(part[name], full[name][[0, 2]])
+    np.testing.assert_array_equal(part["instance_map"], full["instance_map"])
+    assert part["meta"]["frame_indices"] == [0, 2] and part["meta"]["num_frames"] == 2
+    assert part["depth"].dtype == np.float32
+    with pytest.raises(ValueError, match="outside"):
+        shards.decode_sample(raw, frames=[3])
