@@ -43,8 +43,20 @@ class Dist:
         return float(t.item())
 
 
+def _export_slurm_environment() -> None:
+    """Under SLURM tasks without torchrun (the submitit launcher: one task per GPU), derive
+    RANK / WORLD_SIZE / LOCAL_RANK / MASTER_ADDR / MASTER_PORT from the SLURM variables."""
+    if "WORLD_SIZE" in os.environ or int(os.environ.get("SLURM_NTASKS", "1")) <= 1:
+        return
+    from submitit.helpers import TorchDistributedEnvironment  # installed with the `slurm` extra
+
+    TorchDistributedEnvironment().export()
+
+
 def setup(device: str = "auto") -> Dist:
-    """Initialise from RANK / WORLD_SIZE / LOCAL_RANK (torchrun) when WORLD_SIZE > 1."""
+    """Initialise from RANK / WORLD_SIZE / LOCAL_RANK (torchrun, or SLURM tasks via submitit)
+    when WORLD_SIZE > 1."""
+    _export_slurm_environment()
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local = int(os.environ.get("LOCAL_RANK", "0"))
