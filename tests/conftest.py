@@ -2,10 +2,24 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
 from pipeline import synthetic
+
+def _shared_reference() -> Path:
+    """`../shared/reference` beside the checkout (CI lays it there), else SM4RT_SHARED_REFERENCE,
+    else the workplace's usual place."""
+    for candidate in (os.environ.get("SM4RT_SHARED_REFERENCE"),
+                      Path(__file__).resolve().parents[2] / "shared" / "reference",
+                      "/work/shared/reference"):
+        if candidate and Path(candidate).is_dir():
+            return Path(candidate)
+    raise FileNotFoundError("../shared/reference not found: set SM4RT_SHARED_REFERENCE")
+
+
+SHARED_REFERENCE = _shared_reference()
 
 # Small scenes keep the suite fast; 112 = 8 * 14, so `long_side=112` keeps the pixel grid as is.
 SIZE = 112

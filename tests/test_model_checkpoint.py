@@ -10,7 +10,9 @@ import torch
 from model import SM4RT, ModelConfig
 from model.checkpoint import CheckpointError, load, load_da3, load_official, save, to_ours
 
-REF = Path(__file__).resolve().parents[2] / "shared" / "reference"
+from .conftest import SHARED_REFERENCE
+
+REF = SHARED_REFERENCE
 RELEASED_TOTAL = 1_376_983_897
 RAY_BRANCH = 14_574_684  # head.scratch.*_aux.*, shared LayerNorm counted once
 ADAPTER_0 = 2_360_832  # motion_base_decoder.feature_adapters.0

@@ -15,7 +15,9 @@ import torch
 
 from model.checkpoint import load_official
 
-REF = Path(__file__).resolve().parents[2] / "shared" / "reference"  # ../shared next to the repo
+from .conftest import SHARED_REFERENCE
+
+REF = SHARED_REFERENCE
 FIXTURE = REF / "fixtures" / "official_forward.npz"
 TOLERANCE = 1e-4
 SHARED_NORM = "head.scratch.output_conv2_aux.{}.2.{}"

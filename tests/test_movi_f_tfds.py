@@ -20,9 +20,9 @@ from pipeline.sources import movi_f as mf
 from pipeline.sources import tfrecord as tfr
 from pipeline.sources.kubric_scene import KubricScene
 
-FIXTURE_ROOT = Path(__file__).resolve().parents[2] / "shared/reference/fixtures/movi_f_tfds"
-if not FIXTURE_ROOT.is_dir():  # checkout elsewhere: the shared folder's usual place
-    FIXTURE_ROOT = Path("/work/shared/reference/fixtures/movi_f_tfds")
+from .conftest import SHARED_REFERENCE
+
+FIXTURE_ROOT = SHARED_REFERENCE / "fixtures" / "movi_f_tfds"
 DATA_DIR = FIXTURE_ROOT / "movi_f/128x128/1.0.0"
 TRAIN = DATA_DIR / "movi_f-train.tfrecord-00000-of-00001"
 VALID = DATA_DIR / "movi_f-validation.tfrecord-00000-of-00001"
