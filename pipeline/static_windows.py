@@ -280,6 +280,26 @@ def load_npz(path, what: str | None = None) -> dict[str, np.ndarray]:
         raise SceneError(f"{name}: unreadable npz ({exc})") from exc
 
 
+SCENE_METADATA = ("scene_metadata.npz", "new_scene_metadata.npz")  # CUT3R-style preprocessed scenes
+
+
+def read_scene_metadata(scene_dir: Path, intrinsics_shape: tuple[int, ...]) -> tuple[dict, str]:
+    """The per-scene npz of the preprocessed layouts (`images`, `trajectories` (n,4,4) cam2world,
+    `intrinsics` (n, *intrinsics_shape)), checked; returns (arrays, file name)."""
+    path = next((scene_dir / n for n in SCENE_METADATA if (scene_dir / n).exists()), None)
+    if path is None:
+        raise SceneError(f"neither {' nor '.join(SCENE_METADATA)} exists")
+    meta = load_npz(path)
+    missing = [k for k in ("images", "trajectories", "intrinsics") if k not in meta]
+    if missing:
+        raise SceneError(f"{path.name}: missing key(s) {missing}")
+    n = meta["images"].shape[0] if meta["images"].ndim == 1 else -1
+    for key, shape in (("trajectories", (n, 4, 4)), ("intrinsics", (n, *intrinsics_shape))):
+        if meta[key].shape != shape:
+            raise SceneError(f"{path.name}: {key} has shape {meta[key].shape}, expected {shape}")
+    return meta, path.name
+
+
 def image_loaders(rgb_files: list, depth_files: list, decode_depth: Callable[[object], np.ndarray],
                   quarter_turns_cw: int = 0):
     """(load_rgb, load_depth) for TrackScene over per-frame files; a broken file is a SceneError

@@ -29,14 +29,14 @@ from scipy.spatial.transform import Rotation
 
 from .. import geometry as geo
 from ..shards import Sample
-from ..static_windows import (StaticOptions, first_image_hw, image_loaders, iter_static_samples, load_npz,
+from ..static_windows import (StaticOptions, first_image_hw, image_loaders, iter_static_samples,
+                              read_scene_metadata,
                               millimetre_png, rotate_upright)
 from ..windows import TrackScene
 from .base import SceneError, SceneRef, sanitise_key
 
 SPLITS = {"Training": "train", "Validation": "validation", "Test": "test"}
 SKY_TURNS_CW = {"Up": 0, "Left": 1, "Down": 2, "Right": 3}
-METADATA = ("scene_metadata.npz", "new_scene_metadata.npz")
 
 
 def read_traj(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -145,24 +145,14 @@ class ARKitScenesSource:
                               "quarter_turns_cw": turns, "frames_without_pose": len(dropped)}})
 
     def _preprocessed(self, ref: SceneRef, video: Path) -> TrackScene:
-        path = next((video / n for n in METADATA if (video / n).exists()), None)
-        if path is None:
-            raise SceneError(f"neither {' nor '.join(METADATA)} exists")
-        meta = load_npz(path)
-        missing = [k for k in ("images", "trajectories", "intrinsics") if k not in meta]
-        if missing:
-            raise SceneError(f"{path.name}: missing key(s) {missing}")
-        n = meta["images"].shape[0] if meta["images"].ndim == 1 else -1
-        if meta["trajectories"].shape != (n, 4, 4) or meta["intrinsics"].shape != (n, 6):
-            raise SceneError(f"{path.name}: trajectories {meta['trajectories'].shape} / intrinsics "
-                             f"{meta['intrinsics'].shape}, expected ({n}, 4, 4) / ({n}, 6)")
+        meta, meta_name = read_scene_metadata(video, (6,))
         order = np.argsort([str(x) for x in meta["images"]], kind="stable")
         rgb_files, depth_files = [], []
         for i in order:
             stem = Path(str(meta["images"][i])).stem
             rgb, depth = video / "vga_wide" / f"{stem}.jpg", video / "lowres_depth" / f"{stem}.png"
             if not rgb.exists() or not depth.exists():
-                raise SceneError(f"{path.name} lists {stem} but vga_wide/{stem}.jpg or lowres_depth/{stem}.png is missing")
+                raise SceneError(f"{meta_name} lists {stem} but vga_wide/{stem}.jpg or lowres_depth/{stem}.png is missing")
             rgb_files.append(rgb)
             depth_files.append(depth)
         intr = meta["intrinsics"][order].astype(np.float64)
@@ -175,7 +165,7 @@ class ARKitScenesSource:
         return TrackScene(dataset=self.name, scene_id=ref.scene_id, split=ref.split, num_frames=len(order),
                           source_hw=hw, intrinsics=k, cam2world=meta["trajectories"][order].astype(np.float64),
                           load_rgb=load_rgb, load_depth=load_depth, frame_ids=[p.stem for p in rgb_files],
-                          extra_meta={"source": {"layout": "preprocessed", "metadata": path.name,
+                          extra_meta={"source": {"layout": "preprocessed", "metadata": meta_name,
                                                  "video_id": video.name}})
 
     def convert(self, ref: SceneRef) -> Iterator[Sample]:

@@ -21,32 +21,17 @@ from typing import Iterator
 import numpy as np
 
 from ..shards import Sample
-from ..static_windows import (StaticOptions, first_image_hw, image_loaders, iter_static_samples, load_npz,
+from ..static_windows import (StaticOptions, first_image_hw, image_loaders, iter_static_samples,
+                              read_scene_metadata,
                               millimetre_png)
 from ..windows import TrackScene
 from .base import SceneError, SceneRef, sanitise_key
 
-METADATA = ("scene_metadata.npz", "new_scene_metadata.npz")
 COLLECTIONS = {"dslr": "DSC", "iphone": "frame_"}
 
 
 def collection_of(name: str) -> str:
     return next((c for c, prefix in COLLECTIONS.items() if name.startswith(prefix)), "other")
-
-
-def read_metadata(scene_dir: Path) -> tuple[dict, str]:
-    path = next((scene_dir / n for n in METADATA if (scene_dir / n).exists()), None)
-    if path is None:
-        raise SceneError(f"neither {' nor '.join(METADATA)} exists")
-    meta = load_npz(path)
-    missing = [k for k in ("images", "trajectories", "intrinsics") if k not in meta]
-    if missing:
-        raise SceneError(f"{path.name}: missing key(s) {missing}")
-    n = meta["images"].shape[0] if meta["images"].ndim == 1 else -1
-    for key, shape in (("trajectories", (n, 4, 4)), ("intrinsics", (n, 3, 3))):
-        if meta[key].shape != shape:
-            raise SceneError(f"{path.name}: {key} has shape {meta[key].shape}, expected {shape}")
-    return meta, path.name
 
 
 class ScanNetppSource:
@@ -82,7 +67,7 @@ class ScanNetppSource:
     def read_scene(self, ref: SceneRef) -> TrackScene:
         scene_dir = Path(ref.location)
         coll = ref.scene_id.rsplit("_", 1)[1]
-        meta, meta_name = read_metadata(scene_dir)
+        meta, meta_name = read_scene_metadata(scene_dir, (3, 3))
         names = [str(n) for n in meta["images"]]
         order = sorted((Path(n).stem, i) for i, n in enumerate(names) if collection_of(Path(n).stem) == coll)
         if not order:
