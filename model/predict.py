@@ -43,7 +43,6 @@ Outputs in ``out=``:
 from __future__ import annotations
 
 import base64
-import io
 import json
 import sys
 import time

@@ -45,11 +45,11 @@ def main(cfg: DictConfig) -> None:
     plain = resolve_config(cfg)
     progress = None
     if plain.get("progress", True):
+        from functools import partial
+
         from tqdm import tqdm
 
-        def progress(**kw):
-            return tqdm(unit="scene", desc=f"converting {plain['dataset']['name']}", **kw)
-
+        progress = partial(tqdm, unit="scene", desc=f"converting {plain['dataset']['name']}")
     result = run_job(plain, progress=progress)
     print(summarise(result))
     if result.failed:
