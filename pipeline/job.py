@@ -133,6 +133,11 @@ class _AtomicShardWriter:
 
 def run_group(cfg: dict, group: Group, out_dir: str) -> dict:
     """Convert the scenes of one group into its shards; every scene gets a report entry."""
+    import cv2
+
+    # A task owns `cpus_per_task` cores; OpenCV's own thread pool would otherwise take them all
+    # and oversubscribe the machine when tasks run side by side.
+    cv2.setNumThreads(int(cfg.get("ray", {}).get("cpus_per_task", 1)))
     source = build_source(cfg)
     dataset_dir = Path(out_dir) / source.name
     split_dir = dataset_dir / group.split
