@@ -2,13 +2,15 @@
 the dense-track end-point error on held-out scenes by at least half against the static
 (identity-motion) baseline.
 
-    python -m benchmarks.train_learning [--budget-min 10] [--out DIR] [--threads 2] [--loss entropy=0 ...]
+    python -m benchmarks.train_learning [--budget-min 10] [--out DIR] [--run NAME] [--threads 2]
+        [--loss entropy=0 ...] [--model static_base=false ...] [--stage loss_ramp.epochs=0 ...] [--data stride_max=2]
 
 Training scenes and held-out scenes are generated with different seeds (pipeline.synthetic),
 converted to shards at 112 px, and trained with the stage-I losses (dense point, entropy,
 pseudo-background, twist singularity) through the normal trainer, resumed chunk by chunk (so the
 curve also exercises resume). Unlike stage I nothing is frozen: there is no pretrained tiny trunk.
-Writes <out>/curve.json and prints a Markdown table.
+The budget is CPU time of this process divided by --threads (wall time on idle cores), so a busy
+shared machine does not shrink it. Writes <out>/<run>/curve.json and prints a Markdown table.
 """
 from __future__ import annotations
 
@@ -49,8 +51,17 @@ def make_shards(out: Path, train_scenes: int, val_scenes: int) -> Path:
 LOSS = {"entropy": 0.01, "pseudo": 0.01, "singular": 100.0, "alpha": 10.0}
 
 
+# From-scratch aids (see RESULTS-train.md §2): the identity-motion init (uniform sparsemax, zero
+# twists: step 0 is the static baseline), a fixed static base 0, train clips at stride 1 like the
+# held-out clips, and the base regularisers ramped in from 0 over the first part of the run.
+MODEL = {"motion_init": "identity", "static_base": True}
+STAGE = {"loss_ramp.epochs": 0.3, "lr_max": 1e-3, "warmup_epochs": 0.02}
+DATA = {"stride_max": 1}
+
+
 def config(root: Path, run_dir: Path, max_steps: int, total_steps: int, threads: int, size: int,
-           batch: int = 2, loss: dict | None = None) -> dict:
+           batch: int = 2, loss: dict | None = None, model: dict | None = None, stage: dict | None = None,
+           data: dict | None = None) -> dict:
     from hydra import compose, initialize_config_dir
 
     conf = str(Path(__file__).resolve().parent.parent / "conf")
@@ -62,8 +73,10 @@ def config(root: Path, run_dir: Path, max_steps: int, total_steps: int, threads:
             f"trainer.max_steps={max_steps}", f"trainer.threads={threads}", "trainer.log_every=50",
             "trainer.checkpoint_every=100000", "validation.enabled=false",
             f"++curriculum.overrides.I.episodes_per_epoch={total_steps * batch}", "++curriculum.overrides.I.epochs=1",
-            "++curriculum.overrides.I.freeze=[]", "++curriculum.overrides.I.lr_max=1e-3",
-            "++curriculum.overrides.I.warmup_epochs=0.02",
+            "++curriculum.overrides.I.freeze=[]",
+            *[f"++curriculum.overrides.I.{k}={v}" for k, v in (STAGE if stage is None else stage).items()],
+            *[f"++model.{k}={v}" for k, v in (MODEL if model is None else model).items()],
+            *[f"++data.{k}={v}" for k, v in (DATA if data is None else data).items()],
             *[f"++curriculum.overrides.I.loss.{k}={v}" for k, v in (loss or LOSS).items()]])
     return train_config.resolve(cfg)
 
@@ -85,30 +98,43 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--budget-min", type=float, default=10.0)
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_learning"))
+    ap.add_argument("--run", default="run", help="run folder under --out (the shards are shared)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--chunk", type=int, default=100)
     ap.add_argument("--total-steps", type=int, default=1500)  # schedule length (cosine end)
     ap.add_argument("--val-clips", type=int, default=6)
     ap.add_argument("--train-scenes", type=int, default=64)
     ap.add_argument("--loss", nargs="*", default=[], help="stage-I loss weight overrides, e.g. entropy=0")
+    ap.add_argument("--model", nargs="*", default=[], help="model config overrides, e.g. static_base=false")
+    ap.add_argument("--stage", nargs="*", default=[], help="stage-I overrides, e.g. loss_ramp.epochs=0 lr_max=2e-3")
+    ap.add_argument("--data", nargs="*", default=[], help="data config overrides, e.g. stride_max=2")
     ap.add_argument("--size", type=int, default=56, help="training crop and held-out centre crop (px)")
     args = ap.parse_args()
     loss = {**LOSS, **{k: float(v) for k, v in (a.split("=", 1) for a in args.loss)}}
+    kv = lambda items: dict(a.split("=", 1) for a in items)  # noqa: E731
+    model, stage, data = {**MODEL, **kv(args.model)}, {**STAGE, **kv(args.stage)}, {**DATA, **kv(args.data)}
     torch.set_num_threads(args.threads)
     root = make_shards(args.out, args.train_scenes, args.val_clips)
-    run_dir = args.out / "run"
-    model_cfg = config(root, run_dir, 0, args.total_steps, args.threads, args.size)["model"]
-    curve = [{"step": 0, "train_seconds": 0.0, **held_out_epe(model_cfg, run_dir, root, args.val_clips, args.size)}]
+    run_dir = args.out / args.run
+    model_cfg = config(root, run_dir, 0, args.total_steps, args.threads, args.size, model=model)["model"]
+    curve = [{"step": 0, "train_seconds": 0.0, "wall_seconds": 0.0, "cpu_seconds": 0.0, **held_out_epe(model_cfg, run_dir, root, args.val_clips, args.size)}]
     print(curve[-1], flush=True)
-    spent, step = 0.0, 0
+    # The budget is this process's CPU time divided by --threads (the wall time on otherwise idle
+    # cores), so a busy shared machine does not shrink it; wall time is recorded too.
+    spent, wall, cpu, step = 0.0, 0.0, 0.0, 0
     while spent < args.budget_min * 60 and step < args.total_steps:
         step = min(step + args.chunk, args.total_steps)
-        t0 = time.time()
-        main_plain(config(root, run_dir, step, args.total_steps, args.threads, args.size, loss=loss))
-        spent += time.time() - t0
-        curve.append({"step": step, "train_seconds": round(spent, 1), **held_out_epe(model_cfg, run_dir, root, args.val_clips, args.size)})
+        t0, c0 = time.time(), time.process_time()
+        main_plain(config(root, run_dir, step, args.total_steps, args.threads, args.size, loss=loss, model=model,
+                          stage=stage, data=data))
+        wall += time.time() - t0
+        cpu += time.process_time() - c0
+        spent = cpu / args.threads
+        curve.append({"step": step, "train_seconds": round(spent, 1), "wall_seconds": round(wall, 1),
+                      "cpu_seconds": round(cpu, 1), **held_out_epe(model_cfg, run_dir, root, args.val_clips, args.size)})
         print(curve[-1], flush=True)
-    (args.out / "curve.json").write_text(json.dumps({"loss": loss, "curve": curve}, indent=1))
+    (run_dir / "curve.json").write_text(json.dumps({"loss": loss, "model": model, "stage": stage, "data": data,
+                                                      "curve": curve}, indent=1))
     base = curve[0]["epe_identity"]
     print("\n| step | train s | EPE | identity EPE | ratio | EPE moving px | identity moving | ratio |\n"
           "|---|---|---|---|---|---|---|---|")

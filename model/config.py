@@ -65,6 +65,18 @@ class ModelConfig:
     # feature_adapters.0), frozen and never run, so checkpoints round-trip and the parameter
     # count equals the released model's. They cost memory, no compute.
     keep_unused_released_weights: bool = False
+    # From-scratch training aids (the giant/released model keeps the defaults, which change nothing):
+    # "identity" zero-initialises the last layer of the base head (logits 0: sparsemax starts
+    # uniform over all bases, every base inside its support) and of the motion head (twists 0:
+    # the initial motion is the identity, the static baseline); "default" keeps PyTorch's init.
+    motion_init: str = "default"
+    # Base 0's twist is held at 0 (a fixed static base: the paper's pseudo-background made
+    # explicit), so background pixels assigned to it move exactly not at all.
+    static_base: bool = False
+    # Gradient of the base assignment in training: "sparsemax" (exact) or "softmax" (straight-through:
+    # the forward value stays sparsemax, the backward pass uses softmax's Jacobian, which is never
+    # zero, so a pixel outside a base's support can still move to it). Eval is always sparsemax.
+    assignment_grad: str = "sparsemax"
     trunk: TrunkConfig = field(default_factory=TrunkConfig)
     depth_head: DPTConfig = field(default_factory=DPTConfig)
     motion_encoder: MotionEncoderConfig = field(default_factory=MotionEncoderConfig)

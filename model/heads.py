@@ -38,15 +38,22 @@ class BaseHead(DPTHead):
     The assignment is time-shared, so only frame 0 is decoded (the released head decodes every
     frame and keeps frame 0). The (N+1)-th output channel is the released, unused confidence."""
 
-    def __init__(self, dim_in: int, num_bases: int, cfg: DPTConfig):
+    def __init__(self, dim_in: int, num_bases: int, cfg: DPTConfig, assignment_grad: str = "sparsemax"):
         super().__init__(dim_in, num_bases + 1, cfg.features, cfg.out_channels, relu_skip=True)
+        if assignment_grad not in ("sparsemax", "softmax"):
+            raise ValueError(f"unknown assignment_grad {assignment_grad!r} (sparsemax, softmax)")
         self.num_bases = num_bases
+        self.assignment_grad = assignment_grad
 
     def predict(self, tokens: list[torch.Tensor], num_tokens: int, h: int, w: int, height: int, width: int):
         """tokens: four (B, S, T + P, D) -> logits (B, H, W, N) and weights (sparsemax over N)."""
         ref = [t[:, 0, num_tokens:] for t in tokens]
         logits = self(ref, h, w, height, width)[:, : self.num_bases].permute(0, 2, 3, 1)
-        return logits, sparsemax(logits, dim=-1)
+        weights = sparsemax(logits, dim=-1)
+        if self.assignment_grad == "softmax" and self.training and torch.is_grad_enabled():
+            soft = torch.softmax(logits, dim=-1)
+            weights = weights.detach() + (soft - soft.detach())  # value: sparsemax (exactly); gradient: softmax
+        return logits, weights
 
 
 class MotionHead(nn.Module):

@@ -88,9 +88,21 @@ class SM4RT(nn.Module):
             cfg.motion_encoder, dim, cfg.num_bases, cfg.num_reserved_tokens,
             num_layers=len(cfg.trunk.out_layers), keep_unused_adapter=keep,
         )
-        self.base_head = BaseHead(dim, cfg.num_bases, cfg.base_head)
+        self.base_head = BaseHead(dim, cfg.num_bases, cfg.base_head, cfg.assignment_grad)
         self.motion_head = MotionHead(dim, cfg.motion_head.hidden)
         self.set_activation_checkpointing(cfg.activation_checkpointing)
+        if cfg.motion_init == "identity":
+            self.init_identity_motion()
+        elif cfg.motion_init != "default":
+            raise ValueError(f"unknown motion_init {cfg.motion_init!r} (default, identity)")
+
+    def init_identity_motion(self) -> None:
+        """Zero the last layers of the base head (uniform sparsemax) and the motion head (zero
+        twists): the untrained model predicts the identity motion and every base gets gradient."""
+        last = self.base_head.scratch.output_conv2[-1]
+        for layer in (last, self.motion_head.regression_head_v[0], self.motion_head.regression_head_w[0]):
+            nn.init.zeros_(layer.weight)
+            nn.init.zeros_(layer.bias)
 
     @classmethod
     def from_config(cls, cfg: ModelConfig | Mapping[str, Any] | str | Path) -> "SM4RT":
@@ -136,6 +148,9 @@ class SM4RT(nn.Module):
             n_tok = self.motion_encoder.num_tokens
             logits, weights = self.base_head.predict([m.float() for m in motion], n_tok, h, w, height, width)
             twists_raw = self.motion_head(motion[-1][:, :, : cfg.num_bases].float())
+            if cfg.static_base:
+                keep = torch.ones(cfg.num_bases, 1, device=twists_raw.device, dtype=twists_raw.dtype)
+                twists_raw = twists_raw * keep.index_fill(0, torch.tensor([0], device=keep.device), 0.0)
             out = self._geometry(depth, cam2world, intrinsics, weights, twists_raw, points0, return_dense_se3)
 
         result = SM4RTOutput(depth=depth, depth_conf=depth_conf, pose_enc=pose_enc,

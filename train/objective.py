@@ -24,6 +24,25 @@ DEFAULTS = {
 }
 
 
+def ramped(cfg: Mapping, ramp: Mapping | None, epoch: float) -> dict:
+    """The loss weights at fractional stage epoch `epoch` under the stage's `loss_ramp`
+    ({epochs: E, terms: [...]}): each listed term's weight rises linearly from 0 at the stage
+    start to its configured value at epoch E, then stays there. No ramp (None or E <= 0) returns
+    the weights unchanged. Meant for from-scratch runs, where full-strength base regularisers
+    (entropy, singularity) can collapse the sparsemax assignment before any motion is learned
+    (benchmarks/RESULTS-train.md §2)."""
+    c = dict(cfg)
+    span = float((ramp or {}).get("epochs", 0.0) or 0.0)
+    if span <= 0:
+        return c
+    factor = min(max(epoch / span, 0.0), 1.0)
+    for term in (ramp or {}).get("terms", ()):
+        if term not in DEFAULTS or isinstance(DEFAULTS[term], str):
+            raise KeyError(f"loss_ramp: unknown loss weight {term!r}")
+        c[term] = float(c.get(term, DEFAULTS[term])) * factor
+    return c
+
+
 def compute(out, tg: dict, cfg: Mapping | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """(total loss, {term: unweighted value}) for model outputs `out` and targets `tg`
     (train/targets.py)."""

@@ -184,7 +184,8 @@ class Trainer:
                                          st.cfg["lr_min"], st.cfg["warmup_epochs"])
                 for g in opt.param_groups:
                     g["lr"] = lr
-                info = self.train_step(net, model, opt, trainable, micro, st)
+                weights = objective.ramped(st.cfg["loss"], st.cfg.get("loss_ramp"), local / st.steps_per_epoch)
+                info = self.train_step(net, model, opt, trainable, micro, st, weights)
                 consecutive = 0 if not info["skipped"] else consecutive + 1
                 if consecutive > int(self.t["max_nan_skips"]):
                     raise NonFiniteError(
@@ -204,7 +205,7 @@ class Trainer:
                     optim.set_train_mode(model, frozen)
         return step
 
-    def train_step(self, net, model, opt, trainable, micro, st: StagePlan) -> dict:
+    def train_step(self, net, model, opt, trainable, micro, st: StagePlan, loss_weights: dict | None = None) -> dict:
         """Forward/backward over the micro-batches, then one optimiser step unless any rank saw a
         non-finite loss or gradient (then the gradients are dropped on every rank alike)."""
         opt.zero_grad(set_to_none=True)
@@ -219,7 +220,7 @@ class Trainer:
             sync = contextlib.nullcontext() if (i == len(micro) - 1 or not self.dist.enabled) else net.no_sync()
             with sync:
                 out = net(tg["images"], points0=tg["points0"] if gt_points0 else None)
-                loss, terms = objective.compute(out, tg, st.cfg["loss"])
+                loss, terms = objective.compute(out, tg, st.cfg["loss"] if loss_weights is None else loss_weights)
                 finite &= bool(torch.isfinite(loss))
                 (loss / len(micro)).backward()
             sums[0] += loss.detach().double()

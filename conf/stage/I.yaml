@@ -10,6 +10,9 @@ lr_max: 1.0e-4
 lr_min: 1.0e-7
 warmup_epochs: 0.5
 weight_decay: 0.05         # >= 2-D weights only (released)
+loss_ramp:                 # weights of `terms` rise linearly from 0 over the first `epochs` (0: off)
+  epochs: 0.0
+  terms: [entropy, pseudo, singular]
 loss:
   lambda_geo: 1.0
   lambda_point: 1.0

@@ -11,6 +11,9 @@ lr_max: 1.0e-4
 lr_min: 1.0e-7
 warmup_epochs: 0.5
 weight_decay: 0.05
+loss_ramp:                 # weights of `terms` rise linearly from 0 over the first `epochs` (0: off)
+  epochs: 0.0
+  terms: [entropy, pseudo, singular]
 loss:
   lambda_geo: 5.0          # released losses_cam.py: 5 * (camera + scale)
   depth: 1.0               # paper L_geo = depth + camera + scale
