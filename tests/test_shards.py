@@ -18,7 +18,7 @@ def make_sample(key="ds_scene_000", s=3, h=28, w=42, k=2):
     v, u = np.mgrid[0:h, 0:w]
     rgb = np.stack([u * 255 // w, v * 255 // h, np.full((h, w), 30)], -1).astype(np.uint8)  # smooth, R != B
     return Sample(key=key, meta={"dataset": "ds", "scene_id": "scene", "split": "train", "motion": "dense_rigid",
-                                 "scale_factor": 2.0, "frame_indices": [0, 1, 2]},
+                                 "scale_factor": 2.0, "frame_indices": list(range(s))},
                   rgb=np.repeat(rgb[None], s, 0), depth=depth,
                   intrinsics=np.repeat(np.eye(3)[None], s, 0), cam2world=np.tile(np.eye(4), (s, 1, 1)),
                   instance_map=rng.integers(0, k + 1, size=(h, w)), instance_se3=se3)

@@ -133,3 +133,33 @@ def test_corrupt_shards_are_skipped_and_counted(root, tmp_path):
         batches = list(loader)
     assert len(batches) == 12
     assert sum(int(b["errors"]) for b in batches) > 0
+
+
+def test_decoding_only_the_clip_frames_gives_the_same_clip():
+    """make_clip_from_raw (decodes the clip's frames only) == make_clip on the full window, for a
+    dense-rigid window and for a sparse-track window whose clip starts after frame 0."""
+    import numpy as np
+
+    from pipeline import shards as shard_io
+    from train.clips import ClipSpec, make_clip, make_clip_from_raw
+
+    from .test_shards import make_sample
+
+    dense = make_sample(s=6, h=56, w=84)
+    sparse = make_sample(s=6, h=56, w=84)
+    sparse.meta["motion"] = "sparse_tracks"
+    sparse.instance_map = sparse.instance_se3 = None
+    rng = np.random.default_rng(5)
+    sparse.tracks = {"track_uv": rng.uniform(0, 80, (40, 2)), "track_xyz": rng.normal(size=(6, 40, 3)) + [0, 0, 5],
+                     "track_valid": np.ones((6, 40), bool), "track_vis": rng.random((6, 40)) > 0.2}
+    cfg = {"stride_max": 2, "zoom": (1.0, 1.2), "max_tracks": 64, "jitter": {"prob": 1.0, "brightness": 0.3}}
+    spec = ClipSpec(frames=3, height=42, width=56)
+    for sample in (dense, sparse):
+        raw = shard_io.encode_sample(sample)
+        for seed in range(6):  # several draws: different strides and (sparse) start frames
+            full = make_clip(shard_io.decode_sample(raw), spec, np.random.default_rng(seed), cfg)
+            part = make_clip_from_raw(raw, spec, np.random.default_rng(seed), cfg)
+            assert full.keys() == part.keys()
+            for key in full:
+                np.testing.assert_allclose(np.asarray(full[key], dtype=float), np.asarray(part[key], dtype=float),
+                                           atol=1e-6, err_msg=key)

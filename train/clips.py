@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline import geometry
+from pipeline import shards as shard_io
 
 MOTION_IDS = {"none": 0, "dense_rigid": 1, "sparse_tracks": 2}
 
@@ -68,13 +69,35 @@ def jitter_params(cfg: dict, rng: np.random.Generator, augment: bool) -> np.ndar
                      rng.uniform(1 - s, 1 + s), rng.uniform(-h, h)], np.float32)
 
 
-def make_clip(sample: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True) -> dict:
-    """Decoded window (pipeline.shards.decode_sample) -> fixed-shape numpy clip."""
+def _clip_frames(meta: dict, num_frames: int, spec: ClipSpec, rng: np.random.Generator, cfg: dict,
+                 augment: bool) -> np.ndarray:
+    # The instance map exists for window frame 0 only, so dense-rigid clips start there.
+    return choose_frames(num_frames, spec.frames, int(cfg.get("stride_max", 1)), rng,
+                         fixed_start=(meta["motion"] == "dense_rigid" or not augment))
+
+
+def make_clip_from_raw(raw: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True) -> dict:
+    """Undecoded window -> clip, decoding only the clip's frames (the same random draws, in the
+    same order, as make_clip on the fully decoded window, so the clip is the same)."""
+    meta = shard_io.decode_meta(raw)
+    frames = _clip_frames(meta, int(meta["num_frames"]), spec, rng, cfg, augment)
+    return make_clip(shard_io.decode_sample(raw, frames=frames), spec, rng, cfg, augment, frames=frames)
+
+
+def make_clip(sample: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True,
+              frames: np.ndarray | None = None) -> dict:
+    """Decoded window (pipeline.shards.decode_sample) -> fixed-shape numpy clip.
+
+    `frames`: the window frames `sample` was decoded at (decode_sample(raw, frames=...)); the clip
+    is then all of them, and the draw of the frames has already happened."""
     meta = sample["meta"]
     motion = meta["motion"]
-    idx = choose_frames(sample["rgb"].shape[0], spec.frames, int(cfg.get("stride_max", 1)), rng,
-                        fixed_start=(motion == "dense_rigid" or not augment))
-    # The instance map exists for window frame 0 only, so dense-rigid clips start there.
+    if frames is None:
+        idx = _clip_frames(meta, sample["rgb"].shape[0], spec, rng, cfg, augment)
+        at_window_start = int(idx[0]) == 0
+    else:
+        idx = np.arange(len(frames))
+        at_window_start = int(frames[0]) == 0
     f0 = int(idx[0])
     h, w = sample["rgb"].shape[1:3]
     (rh, rw), (y0, x0), pm = crop_map((h, w), (spec.height, spec.width), tuple(cfg.get("zoom", (1.0, 1.0))),
@@ -108,17 +131,18 @@ def make_clip(sample: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict,
         out["instance_map"] = geometry.resize_nearest(sample["instance_map"], pm, (spec.height, spec.width))
         out["instance_se3"] = se3.astype(np.float32)
     if motion == "sparse_tracks":
-        out.update(_tracks(sample, idx, pm, anchor, scale, spec, rng, int(cfg.get("max_tracks", 1024))))
+        out.update(_tracks(sample, idx, at_window_start, pm, anchor, scale, spec, rng, int(cfg.get("max_tracks", 1024))))
     return out
 
 
-def _tracks(sample, idx, pm, anchor, scale, spec, rng, max_tracks):
-    """Sparse tracks of the clip: source pixels at the clip's first frame, world re-anchored."""
+def _tracks(sample, idx, at_window_start, pm, anchor, scale, spec, rng, max_tracks):
+    """Sparse tracks of the clip: source pixels at the clip's first frame, world re-anchored.
+    `track_uv` holds the pixels of the window's frame 0, usable only when the clip starts there."""
     f0 = int(idx[0])
     xyz = sample["track_xyz"].astype(np.float64)
     valid = sample["track_valid"].astype(bool)
     vis = sample["track_vis"].astype(bool)
-    if f0 == 0:
+    if at_window_start:
         uv = sample["track_uv"].astype(np.float64)
     else:
         uv, _ = geometry.world_to_pixels(xyz[f0], sample["cam2world"][f0], sample["intrinsics"][f0])

@@ -29,7 +29,7 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from pipeline import shards as shard_io
 
-from .clips import ClipError, ClipSpec, collate, make_clip
+from .clips import ClipError, ClipSpec, collate, make_clip_from_raw
 
 PATCH = 14
 
@@ -178,7 +178,7 @@ class ClipStream(IterableDataset):
                 d = int(mix.choice(len(self.names), p=self.probs))
                 raw = next(streams[self.names[d]])
                 try:
-                    clips.append(make_clip(shard_io.decode_sample(raw), spec, rng, c.clip_cfg(), c.augment))
+                    clips.append(make_clip_from_raw(raw, spec, rng, c.clip_cfg(), c.augment))
                     dataset_ids.append(d)
                     failures.ok()
                 except (shard_io.SchemaError, ClipError, ValueError, KeyError, OSError) as exn:
