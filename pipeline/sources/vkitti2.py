@@ -37,7 +37,7 @@ from PIL import Image
 from .. import geometry as geo
 from ..image_files import ImageReadError, read_image
 from ..shards import Sample
-from ..static_windows import RigidMotion, StaticOptions, iter_static_samples, load_npz
+from ..static_windows import RigidMotion, StaticOptions, image_loaders, iter_static_samples, load_npz
 from ..windows import TrackScene
 from .base import SceneError, SceneRef, sanitise_key
 
@@ -156,20 +156,9 @@ class VKitti2Source:
         return frames
 
     def _loaders(self, rgb_files: list[Path], depth_files: list[Path]):
-        def load_rgb(idx):
-            try:
-                return np.stack([read_image(rgb_files[i], np.uint8, 3) for i in idx])
-            except (ImageReadError, ValueError) as exc:
-                raise SceneError(f"rgb: {exc}") from exc
-
-        def load_depth(idx):
-            try:
-                codes = np.stack([read_image(depth_files[i], np.uint16, 1) for i in idx])
-            except (ImageReadError, ValueError) as exc:
-                raise SceneError(f"depth: {exc}") from exc
-            return depth_from_png(codes, self.max_depth_m)
-
-        return load_rgb, load_depth
+        max_depth = self.max_depth_m
+        return image_loaders(rgb_files, depth_files,
+                             lambda path: depth_from_png(read_image(path, np.uint16, 1), max_depth))
 
     def _first_hw(self, path: Path) -> tuple[int, int]:
         try:
