@@ -1,5 +1,5 @@
 """Run logs of rank 0: metrics.jsonl (one object per optimiser step), val.jsonl, a console line,
-and TensorBoard scalars when the `tensorboard` package is installed (optional)."""
+and TensorBoard scalars and images (train/visualise.py) under run_dir/tensorboard."""
 from __future__ import annotations
 
 import json
@@ -41,7 +41,8 @@ class RunLog:
             try:
                 from torch.utils.tensorboard import SummaryWriter
 
-                self.tb = SummaryWriter(str(Path(run_dir) / "tensorboard"))
+                # purge_step: a resumed run hides the events an earlier run wrote after its checkpoint step
+                self.tb = SummaryWriter(str(Path(run_dir) / "tensorboard"), purge_step=resume_step + 1 if resume_step else None)
             except ImportError:
                 self.tb = None
 
@@ -63,6 +64,19 @@ class RunLog:
                   f"loss {record['loss'] if record['loss'] is not None else float('nan'):.5g} {terms} "
                   f"lr {record['lr']:.2e} {rate:.2f} it/s ETA {eta / 60:.1f} min"
                   + (" SKIPPED (non-finite)" if record.get("skipped") else ""), flush=True)
+
+    @property
+    def images_enabled(self) -> bool:
+        return self.tb is not None
+
+    def images(self, step: int, snap: dict) -> None:
+        """TensorBoard images of a ``visualise.snapshot``: images/assignment, images/tracks."""
+        if self.tb is None:
+            return
+        from .visualise import render
+
+        for name, image in render(snap).items():
+            self.tb.add_image(f"images/{name}", image, step, dataformats="HWC")
 
     def validation(self, record: dict) -> None:
         if not self.enabled:

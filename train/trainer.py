@@ -22,7 +22,7 @@ from torch.nn.parallel import DistributedDataParallel as DDP
 from model import build_model
 from model import checkpoint as model_ckpt
 
-from . import checkpointing, objective, optim, targets
+from . import checkpointing, objective, optim, targets, visualise
 from .data import build_loader
 from .distributed import Dist
 from .logs import RunLog
@@ -74,6 +74,7 @@ class Trainer:
         self.stage: StagePlan | None = None
         self.frozen: list[str] = []
         self.step_hook = None  # tests: called as hook(trainer, model, batches, info) after each step
+        self.image_due, self.image_snapshot = False, None  # TensorBoard images of this step (rank 0)
 
     # ------------------------------------------------------------------ setup per stage
 
@@ -185,6 +186,8 @@ class Trainer:
                 for g in opt.param_groups:
                     g["lr"] = lr
                 weights = objective.ramped(st.cfg["loss"], st.cfg.get("loss_ramp"), local / st.steps_per_epoch)
+                image_every = int(self.t.get("image_every", 0) or 0)
+                self.image_due = self.log.images_enabled and image_every > 0 and (step + 1) % image_every == 0
                 info = self.train_step(net, model, opt, trainable, micro, st, weights)
                 consecutive = 0 if not info["skipped"] else consecutive + 1
                 if consecutive > int(self.t["max_nan_skips"]):
@@ -197,6 +200,9 @@ class Trainer:
                 if self.step_hook is not None:
                     self.step_hook(self, model, micro, info)
                 self.record(st, step, local, lr, info, time.time() - t0)
+                if self.image_snapshot is not None:
+                    self.log.images(step, self.image_snapshot)
+                    self.image_snapshot = None
                 done = local >= st.total_steps
                 if done or step >= self.max_steps or step % int(self.t["checkpoint_every"]) == 0:
                     self.checkpoint(model, opt, st, step, local, done)
@@ -221,6 +227,8 @@ class Trainer:
             with sync:
                 out = net(tg["images"], points0=tg["points0"] if gt_points0 else None)
                 loss, terms = objective.compute(out, tg, st.cfg["loss"] if loss_weights is None else loss_weights)
+                if i == 0 and self.image_due:  # first clip of the step, outputs already computed
+                    self.image_snapshot = visualise.snapshot(out, tg)
                 finite &= bool(torch.isfinite(loss))
                 (loss / len(micro)).backward()
             sums[0] += loss.detach().double()

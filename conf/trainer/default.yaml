@@ -13,5 +13,6 @@ log_every: 10              # console lines; metrics.jsonl gets every step
 max_nan_skips: 5           # more consecutive non-finite steps than this stop the run
 detect_anomaly: false      # torch.autograd anomaly mode (slow): names the op that made a NaN
 resume: true               # continue from the newest checkpoint in run_dir/checkpoints
-tensorboard: true          # used only if the tensorboard package is installed
+tensorboard: true          # scalars and images under run_dir/tensorboard (rank 0)
+image_every: 500           # optimiser steps between TensorBoard images (assignment map, tracks); 0: none
 threads: null              # torch.set_num_threads (null: torch's default)
