@@ -73,12 +73,21 @@ def look_at_blender(position: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def make_scene(seed: int, num_frames: int = 24, height: int = 128, width: int = 128,
-               num_static: int = 3, num_dynamic: int = 2) -> SceneSpec:
+               num_static: int = 3, num_dynamic: int = 2, camera_distance: float = 7.5,
+               camera_speed: float = 1.0, angular_speed: tuple[float, float] = (0.05, 0.15),
+               object_scale: tuple[float, float] = (0.8, 1.3), object_speed: float = 1.0) -> SceneSpec:
+    """One scene, deterministic by seed. The keyword knobs set how hard the motion is (the
+    defaults are the built-in sample): `camera_distance` from the origin (height scales with it),
+    `camera_speed` multiplies the camera's per-frame step (0: a static camera), `angular_speed`
+    is the range of the moving objects' spin in rad per frame, `object_scale` their size range,
+    `object_speed` multiplies their linear velocity.
+    The random draws do not depend on the knobs, so a knob changes only what it names."""
     rng = np.random.default_rng(seed)
     times = np.arange(num_frames, dtype=np.float64)
     azimuth = rng.uniform(0, 2 * np.pi)
-    start = np.array([7.5 * np.cos(azimuth), 7.5 * np.sin(azimuth), rng.uniform(3.0, 4.5)])
-    step = rng.normal(size=3) * np.array([0.08, 0.08, 0.03])
+    ring = camera_distance / 7.5
+    start = np.array([camera_distance * np.cos(azimuth), camera_distance * np.sin(azimuth), ring * rng.uniform(3.0, 4.5)])
+    step = rng.normal(size=3) * np.array([0.08, 0.08, 0.03]) * camera_speed
     cam_pos = start + times[:, None] * step
     cam_rot = np.stack([look_at_blender(p, np.zeros(3)) for p in cam_pos])
     scene = SceneSpec(f"synthetic_{seed:05d}", height, width, cam_pos, cam_rot)
@@ -87,13 +96,14 @@ def make_scene(seed: int, num_frames: int = 24, height: int = 128, width: int = 
         dynamic = k >= num_static
         shape = "sphere" if k % 3 == 2 else "box"
         half = rng.uniform(0.35, 0.8, size=3) if shape == "box" else np.full(3, rng.uniform(0.4, 0.7))
-        scale = float(rng.uniform(0.8, 1.3))
+        scale = float(object_scale[0] + (object_scale[1] - object_scale[0]) * rng.uniform(0.0, 1.0))
         start_pos = np.array([*rng.uniform(-2.5, 2.5, size=2), half[2] * scale])
         start_rot = Rotation.from_euler("z", rng.uniform(0, 2 * np.pi))
         if dynamic:
-            velocity = np.array([*rng.uniform(-0.12, 0.12, size=2), rng.uniform(0.0, 0.05)])
+            velocity = np.array([*rng.uniform(-0.12, 0.12, size=2), rng.uniform(0.0, 0.05)]) * object_speed
             rotvec = rng.normal(size=3)
-            angular = rotvec / np.linalg.norm(rotvec) * rng.uniform(0.05, 0.15)  # rad per frame
+            spin = angular_speed[0] + (angular_speed[1] - angular_speed[0]) * rng.uniform(0.0, 1.0)
+            angular = rotvec / np.linalg.norm(rotvec) * spin  # rad per frame
             rots = np.stack([(Rotation.from_rotvec(angular * t) * start_rot).as_matrix() for t in times])
             pos = start_pos + times[:, None] * velocity
         else:
