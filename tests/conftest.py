@@ -6,7 +6,12 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import synthetic
+# Ray reads its auth mode once, when it is imported; since 2.61 the default is token auth, and a
+# test's local cluster (started with this environment) and its client must agree. The tests'
+# throwaway local clusters run without auth, so this is set before anything imports ray.
+os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+
+from pipeline import synthetic  # noqa: E402
 
 def _shared_reference() -> Path:
     """`../shared/reference` beside the checkout (CI lays it there), else SM4RT_SHARED_REFERENCE,
@@ -69,7 +74,6 @@ def ray_local():
     """One local Ray for the whole session (starting one costs seconds)."""
     import ray
 
-    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
     ray.init(address="local", num_cpus=2, include_dashboard=False, object_store_memory=150 * 2**20, log_to_driver=False,
              runtime_env={"env_vars": {"PYTHONPATH": os.path.dirname(os.path.dirname(__file__))}})
     yield ray
