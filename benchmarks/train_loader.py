@@ -1,7 +1,7 @@
 """Loader throughput: clips/s per worker at 24 frames of 294x518, and scaling with workers,
 against a per-file loader that reads the same scenes the way the released code does.
 
-    python -m benchmarks.train_loader [--out DIR] [--clips 24] [--workers 0 1 2]
+    python -m benchmarks.train_loader [--out DIR] [--clips 24] [--workers 0 1 2] [--repeats 3] [--profile]
 
 Data: the built-in sample generated at 518x518 (5 scenes, 24 frames), converted to shards at
 long side 518. The per-file baseline writes each scene as the released Kubric layout
@@ -11,14 +11,27 @@ Lanczos resize to 518x518 + ToTensor per frame, the world points loaded whole, n
 scaled, and turned into per-frame displacements. Ours decodes the shard window (JPEG + 16-bit
 depth PNGs), picks the clip, crops 294x518, re-anchors and re-normalises; dense targets are then
 built on the training device (not counted here: they are GPU work).
+
+Every process runs one thread (torch and OpenCV), so "per worker" is one core's worth of work;
+each rate is the best of `--repeats` passes (the machine is shared) and the JSON records the load
+average before and after. `cpu_ms_per_clip` is the CPU time the clip-making processes (the
+workers, or this process when in-process) spent per clip: 1000 / it is a worker's rate on a core
+of its own, which holds up better than wall-clock rates while others use the machine. `--profile` adds the per-step cost of one clip in one process (best of
+several repetitions, ms): the image-decode floor (one JPEG, one 16-bit depth PNG at the sample's
+518x518), the rest of `make_clip_from_raw`, `normalise_depth_scene`, collation, and writing the
+batch into fresh shared memory (what a worker would pay to hand it to the main process if the
+batch were not allocated there in the first place, `train.data._BatchMemory`).
 """
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
+import os
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
@@ -80,7 +93,17 @@ def time_perfile(files: Path, clips: int) -> float:
     return clips / (time.perf_counter() - t0)
 
 
-def time_ours(shards: Path, clips: int, workers: int) -> float:
+def _cpu_s(pids: list[int]) -> float:
+    """CPU seconds (user + system) used so far by these processes (Linux /proc)."""
+    tick, total = os.sysconf("SC_CLK_TCK"), 0.0
+    for pid in pids:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / tick
+    return total
+
+
+def time_ours(shards: Path, clips: int, workers: int) -> tuple[float, float]:
+    """(clips/s, CPU ms per clip of the process(es) making the clips: the worker(s), or this one)."""
     loader = build_loader(shards=shards / "kubric" / "train", clip_frames=(24, 24), crop_sizes=[(294, 518)],
                           batch_size=1, num_workers=workers, seed=0, batches_per_epoch=clips + max(workers, 1) * 2,
                           shuffle_buffer=2, stride_max=1)
@@ -88,10 +111,65 @@ def time_ours(shards: Path, clips: int, workers: int) -> float:
     it = iter(loader)
     for _ in range(max(workers, 1) * 2):  # worker start-up and first shard opens are not throughput
         next(it)
-    t0 = time.perf_counter()
+    pids = [w.pid for w in getattr(it, "_workers", [])]
+    cpu0, t0 = (_cpu_s(pids) if pids else time.process_time()), time.perf_counter()
     for _ in range(clips):
         next(it)
-    return clips / (time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    cpu = (_cpu_s(pids) if pids else time.process_time()) - cpu0
+    return clips / wall, cpu / clips * 1000
+
+
+def _best_ms(fn, repeats: int = 5, inner: int = 3) -> float:
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / inner)
+    return best * 1000
+
+
+def profile_clip(shards: Path) -> dict:
+    """Per-step cost (ms) of one 24-frame 294x518 clip from a 518x518 window, one thread."""
+    from pipeline import geometry
+    from pipeline import shards as shard_io
+    from train.clips import ClipSpec, collate, make_clip_from_raw
+    from train.data import _BatchMemory
+
+    t0 = time.perf_counter()
+    raws = list(shard_io.iter_raw_samples(shards / "kubric" / "train"))
+    tar_ms = (time.perf_counter() - t0) / len(raws) * 1000
+    raw = raws[1]
+    frames = range(int(shard_io.decode_meta(raw)["num_frames"]))
+    jpegs = [raw[f"rgb.{t:03d}.jpg"] for t in frames]
+    pngs = [raw[f"depth.{t:03d}.png"] for t in frames]
+    spec, cfg = ClipSpec(24, 294, 518), {"stride_max": 1}
+    jpeg_ms = _best_ms(lambda: [shard_io.decode_rgb(j) for j in jpegs]) / len(jpegs)
+    bgr_ms = _best_ms(lambda: [cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_UNCHANGED) for j in jpegs]) / len(jpegs)
+    png_ms = _best_ms(lambda: [shard_io.decode_depth_codes(p) for p in pngs]) / len(pngs)
+    clip_ms = _best_ms(lambda: make_clip_from_raw(raw, spec, np.random.default_rng(0), cfg))
+    clip = make_clip_from_raw(raw, spec, np.random.default_rng(0), cfg)
+    depth = clip["depth"] * np.float32(1.0)
+    norm_ms = _best_ms(lambda: geometry.normalise_depth_scene(depth, clip["intrinsics"].astype(np.float64),
+                                                              clip["cam2world"].astype(np.float64)))
+    collate_ms = _best_ms(lambda: collate([clip], 24, 294, 518, 1024))
+    batch = collate([clip], 24, 294, 518, 1024)
+
+    def to_shared():
+        memory = _BatchMemory(shared=True)
+        for name, array in batch.items():
+            memory(name, array.shape, array.dtype)[...] = array
+    shared_ms = _best_ms(to_shared)
+    decode_ms = len(jpegs) * jpeg_ms + len(pngs) * png_ms
+    return {"tar_read_per_sample_ms": tar_ms, "jpeg_518_rgb_ms": jpeg_ms, "jpeg_518_bgr_no_swap_ms": bgr_ms,
+            "png16_518_ms": png_ms, "decode_floor_24_frames_ms": decode_ms,
+            "make_clip_from_raw_ms": clip_ms, "of_which_not_decode_ms": clip_ms - decode_ms,
+            "of_which_normalise_depth_scene_ms": norm_ms, "collate_ms": collate_ms,
+            "batch_to_fresh_shared_memory_ms": shared_ms,
+            "batch_bytes": int(sum(np.asarray(v).nbytes for v in batch.values())),
+            "decode_floor_clips_per_s": 1000 / decode_ms}
 
 
 def main() -> None:
@@ -99,12 +177,22 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_loader"))
     ap.add_argument("--clips", type=int, default=24)
     ap.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    cv2.setNumThreads(1)  # inherited by the loader's worker processes
     shards, files = make_data(args.out)
-    res = {"perfile_clips_per_s": time_perfile(files, max(4, args.clips // 4))}
+    res = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+           "load_before": os.getloadavg(), "cpus": os.cpu_count()}
+    res["perfile_clips_per_s"] = max(time_perfile(files, max(4, args.clips // 4)) for _ in range(args.repeats))
     for w in args.workers:
-        res[f"ours_workers{w}_clips_per_s"] = time_ours(shards, args.clips, w)
+        runs = [time_ours(shards, args.clips, w) for _ in range(args.repeats)]
+        res[f"ours_workers{w}_clips_per_s"] = max(r[0] for r in runs)
+        res[f"ours_workers{w}_cpu_ms_per_clip"] = min(r[1] for r in runs)
+    if args.profile:
+        res["profile_ms"] = profile_clip(shards)
+    res["load_after"] = os.getloadavg()
     print(json.dumps(res, indent=1))
 
 

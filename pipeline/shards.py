@@ -29,10 +29,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator
 
+import cv2
 import numpy as np
 
 from .geometry import apply_se3, unproject
-from .image_files import decode_image, encode_image
+from .image_files import ImageReadError, decode_image, encode_image
 
 SCHEMA_VERSION = 1
 MOTION_KINDS = ("dense_rigid", "sparse_tracks", "none")
@@ -83,17 +84,53 @@ def encode_depth(depth: np.ndarray) -> tuple[list[bytes], dict]:
     return [encode_image(c, ".png") for c in codes], {"kind": "log16", "z_min": z_min, "z_max": z_max}
 
 
-def decode_depth(frames: list[bytes], params: dict) -> np.ndarray:
-    """Per-frame PNG codes -> (S,H,W) float32 depth. float32 is exact enough: its rounding
-    (6e-8 relative) is far below the code's step (< 1e-4), and it is ~3x faster than float64."""
+def depth_lut(params: dict) -> np.ndarray:
+    """The (65536,) float32 table code -> depth of one sample's log16 encoding (entry 0 = 0, invalid).
+
+    Each entry is computed with exactly the float32 expression that `decode_depth` always used,
+    `exp(ln z_min + (c - 1) * step)`, so `depth_lut(p)[codes]` is bit for bit the old decode of every
+    pixel; a lookup of 65 536 entries replaces an `exp` per pixel, and the codes can be cropped or
+    resampled (nearest) before they become float32."""
     if params.get("kind") != "log16":
         raise SchemaError(f"unknown depth encoding {params.get('kind')!r}")
-    codes = np.stack([decode_image(f, "depth") for f in frames])
     log_min = np.float32(np.log(params["z_min"]))
     step = np.float32((np.log(params["z_max"]) - np.log(params["z_min"])) / (DEPTH_CODE_MAX - 1))
-    depth = np.exp(log_min + (codes.astype(np.float32) - 1) * step)
-    depth[codes == 0] = 0.0
-    return depth
+    lut = np.exp(log_min + (np.arange(DEPTH_CODE_MAX + 1, dtype=np.float32) - 1) * step)
+    lut[0] = 0.0
+    return lut
+
+
+def decode_depth_codes(data: bytes, what: str = "depth") -> np.ndarray:
+    """One `depth.NNN.png` -> its (H,W) uint16 codes (0 = invalid)."""
+    codes = decode_image(data, what)
+    if codes.ndim != 2 or codes.dtype not in (np.uint16, np.uint8):
+        raise SchemaError(f"{what}: depth codes must be a single-channel 16-bit PNG, got {codes.dtype} {codes.shape}")
+    return codes
+
+
+def decode_depth(frames: list[bytes], params: dict) -> np.ndarray:
+    """Per-frame PNG codes -> (S,H,W) float32 depth. float32 is exact enough: its rounding
+    (6e-8 relative) is far below the code's step (< 1e-4). Decoded through `depth_lut`."""
+    lut = depth_lut(params)
+    return lut[np.stack([decode_depth_codes(f) for f in frames])]
+
+
+_IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", None)
+
+
+def decode_rgb(data: bytes, what: str = "rgb") -> np.ndarray:
+    """One `rgb.NNN.jpg` -> (H,W,3) uint8 RGB: the pixels of `image_files.decode_image`, but decoded
+    by libjpeg straight into RGB order (OpenCV >= 4.10) instead of BGR followed by a channel-swap
+    copy, which cost as much again as the decode (1.2 ms at 518x518)."""
+    if _IMREAD_RGB is None:
+        image = decode_image(data, what)
+    else:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), _IMREAD_RGB | cv2.IMREAD_IGNORE_ORIENTATION)
+        if image is None:
+            raise ImageReadError(f"{what}: cannot be decoded (truncated or not an image)")
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise SchemaError(f"{what}: expected an 8-bit RGB JPEG, got {image.dtype} {image.shape}")
+    return image
 
 
 # --------------------------------------------------------------------------- encode / decode
@@ -176,13 +213,16 @@ def decode_meta(raw: dict) -> dict:
     return meta
 
 
-def decode_sample(raw: dict, frames: Iterable[int] | None = None) -> dict:
+def decode_sample(raw: dict, frames: Iterable[int] | None = None, pixels: bool = True) -> dict:
     """{member name: bytes} (as WebDataset yields it) -> the decoded sample dict of the public API.
 
     `frames` (window frame indices, in the order wanted) decodes only those frames: every per-frame
     array is taken at them, and `meta["frame_indices"]` follows. The world, the instance map and
     the sparse tracks' frame-0 pixels stay those of the window's first frame; a caller that
     starts elsewhere re-anchors (train/clips.py does).
+
+    `pixels=False` leaves out `rgb` and `depth` (for a caller that decodes those frame by frame
+    itself with `decode_rgb` / `decode_depth_codes` + `depth_lut`, as the training loader does).
     """
     key = raw.get("__key__", "?")
     meta = decode_meta(raw)
@@ -190,16 +230,17 @@ def decode_sample(raw: dict, frames: Iterable[int] | None = None) -> dict:
     idx = np.arange(s) if frames is None else np.asarray(list(frames), dtype=np.int64)
     if idx.size == 0 or idx.min() < 0 or idx.max() >= s:
         raise ValueError(f"sample {key}: frames {idx.tolist()} outside 0..{s - 1}")
+    pix = {}
     try:
-        rgb = np.stack([decode_image(raw[f"rgb.{t:03d}.jpg"], f"{key} rgb {t}") for t in idx])
-        depth = decode_depth([raw[f"depth.{t:03d}.png"] for t in idx], meta["depth_encoding"])
+        if pixels:
+            pix["rgb"] = np.stack([decode_rgb(raw[f"rgb.{t:03d}.jpg"], f"{key} rgb {t}") for t in idx])
+            pix["depth"] = decode_depth([raw[f"depth.{t:03d}.png"] for t in idx], meta["depth_encoding"])
         intrinsics, cam2world = _from_npy(raw["intrinsics.npy"]), _from_npy(raw["cam2world.npy"])
     except KeyError as exc:
         raise SchemaError(f"sample {key}: missing member {exc.args[0]}") from exc
     if frames is not None:
         meta = dict(meta, frame_indices=[meta["frame_indices"][t] for t in idx], num_frames=int(idx.size))
-    out = {"__key__": key, "meta": meta, "rgb": rgb, "depth": depth,
-           "intrinsics": intrinsics[idx], "cam2world": cam2world[idx]}
+    out = {"__key__": key, "meta": meta, **pix, "intrinsics": intrinsics[idx], "cam2world": cam2world[idx]}
     if "instance_map.png" in raw:
         out["instance_map"] = decode_image(raw["instance_map.png"], f"{key} instance_map").astype(np.int64)
         out["instance_se3"] = _from_npy(raw["instance_se3.npy"])[idx]

@@ -118,3 +118,59 @@ def test_decoding_a_subset_of_frames_matches_the_full_decode():
     assert part["depth"].dtype == np.float32
     with pytest.raises(ValueError, match="outside"):
         shards.decode_sample(raw, frames=[3])
+
+
+def _reference_depth(frames, params):
+    """The log16 decode as it was written before the table (exp per pixel), kept as the oracle."""
+    from pipeline.image_files import decode_image
+
+    codes = np.stack([decode_image(f, "depth") for f in frames])
+    log_min = np.float32(np.log(params["z_min"]))
+    step = np.float32((np.log(params["z_max"]) - np.log(params["z_min"])) / (shards.DEPTH_CODE_MAX - 1))
+    depth = np.exp(log_min + (codes.astype(np.float32) - 1) * step)
+    depth[codes == 0] = 0.0
+    return depth
+
+
+def test_depth_table_decode_is_bit_identical_to_the_per_pixel_formula():
+    sample = make_sample(s=4, h=30, w=44)
+    sample.depth[1] = np.geomspace(0.05, 300.0, 30 * 44, dtype=np.float32).reshape(30, 44)  # wide range
+    raw = shards.encode_sample(sample)
+    meta = shards.decode_meta(raw)
+    frames = [raw[f"depth.{t:03d}.png"] for t in range(4)]
+    got = shards.decode_depth(frames, meta["depth_encoding"])
+    want = _reference_depth(frames, meta["depth_encoding"])
+    assert got.dtype == np.float32 and np.array_equal(got.view(np.uint32), want.view(np.uint32))
+    # Every code of the table, not only those in this sample.
+    lut = shards.depth_lut(meta["depth_encoding"])
+    codes = np.arange(65536, dtype=np.uint16).reshape(256, 256)
+    png = shards.encode_image(codes, ".png")
+    assert np.array_equal(lut[codes], _reference_depth([png], meta["depth_encoding"])[0])
+    assert lut[0] == 0 and lut.shape == (65536,)
+    with pytest.raises(SchemaError, match="encoding"):
+        shards.depth_lut({"kind": "linear16"})
+
+
+def test_rgb_decode_is_bit_identical_to_decode_image():
+    from pipeline.image_files import decode_image
+
+    rng = np.random.default_rng(3)
+    sample = make_sample(s=2, h=42, w=56)
+    sample.rgb = rng.integers(0, 256, sample.rgb.shape, dtype=np.uint8)  # noisy: every DCT path used
+    raw = shards.encode_sample(sample)
+    for t in range(2):
+        got = shards.decode_rgb(raw[f"rgb.{t:03d}.jpg"])
+        assert got.flags.c_contiguous and np.array_equal(got, decode_image(raw[f"rgb.{t:03d}.jpg"]))
+    with pytest.raises(ValueError, match="cannot be decoded"):
+        shards.decode_rgb(raw["rgb.000.jpg"][:100])
+
+
+def test_decode_without_pixels_leaves_out_rgb_and_depth_only():
+    raw = shards.encode_sample(make_sample(s=3))
+    full = shards.decode_sample(raw, frames=[2, 0])
+    bare = shards.decode_sample(raw, frames=[2, 0], pixels=False)
+    assert set(full) - set(bare) == {"rgb", "depth"}
+    for name in bare:
+        if name not in ("__key__", "meta"):
+            np.testing.assert_array_equal(bare[name], full[name])
+    assert bare["meta"] == full["meta"]

@@ -163,3 +163,108 @@ def test_decoding_only_the_clip_frames_gives_the_same_clip():
             for key in full:
                 np.testing.assert_allclose(np.asarray(full[key], dtype=float), np.asarray(part[key], dtype=float),
                                            atol=1e-6, err_msg=key)
+
+
+def _reference_decode(raw):
+    """The window decode as it was before the loader's fast path: BGR decode + channel swap
+    (image_files.decode_image) and an exp per depth pixel."""
+    from pipeline import shards as shard_io
+    from pipeline.image_files import decode_image
+
+    from .test_shards import _reference_depth
+
+    sample = shard_io.decode_sample(raw, pixels=False)
+    s = sample["meta"]["num_frames"]
+    sample["rgb"] = np.stack([decode_image(raw[f"rgb.{t:03d}.jpg"]) for t in range(s)])
+    sample["depth"] = _reference_depth([raw[f"depth.{t:03d}.png"] for t in range(s)], sample["meta"]["depth_encoding"])
+    return sample
+
+
+def test_fast_clip_path_is_bit_identical_to_the_old_decode_and_clip():
+    """make_clip_from_raw (per-frame RGB decode, crop of the 16-bit codes, depth table, writing
+    into given slots) gives exactly the clip of make_clip on the window decoded the old way: same
+    pixels, same float32 depth bits, same cameras, for plain crops, zoomed (resized) crops and a
+    nearest upsampling of depth, dense and sparse windows."""
+    from pipeline import shards as shard_io
+    from train.clips import ClipSpec, make_clip, make_clip_from_raw
+
+    from .test_shards import make_sample
+
+    rng = np.random.default_rng(2)
+    dense = make_sample(s=6, h=56, w=84)
+    dense.rgb = rng.integers(0, 256, dense.rgb.shape, dtype=np.uint8)
+    sparse = make_sample(s=6, h=56, w=84)
+    sparse.meta["motion"] = "sparse_tracks"
+    sparse.instance_map = sparse.instance_se3 = None
+    sparse.tracks = {"track_uv": rng.uniform(0, 80, (40, 2)), "track_xyz": rng.normal(size=(6, 40, 3)) + [0, 0, 5],
+                     "track_valid": np.ones((6, 40), bool), "track_vis": rng.random((6, 40)) > 0.2}
+    cases = [(ClipSpec(3, 42, 56), {"zoom": (1.0, 1.0)}), (ClipSpec(4, 42, 56), {"zoom": (1.1, 1.5)}),
+             (ClipSpec(3, 70, 112), {"zoom": (1.0, 1.3)})]  # the last one enlarges (bicubic, nearest depth)
+    for sample in (dense, sparse):
+        raw = shard_io.encode_sample(sample)
+        old = _reference_decode(raw)
+        for spec, zoom in cases:
+            cfg = {"stride_max": 2, "max_tracks": 64, "jitter": {"prob": 1.0, "brightness": 0.3}, **zoom}
+            for seed in range(4):
+                for augment in (True, False):
+                    want = make_clip(old, spec, np.random.default_rng(seed), cfg, augment)
+                    slots = {"images": np.full((spec.frames, spec.height, spec.width, 3), 7, np.uint8),
+                             "depth": np.full((spec.frames, spec.height, spec.width), -1, np.float32)}
+                    for out in (None, slots):
+                        got = make_clip_from_raw(raw, spec, np.random.default_rng(seed), cfg, augment, out=out)
+                        assert got.keys() == want.keys()
+                        for key in want:
+                            a, b = np.asarray(want[key]), np.asarray(got[key])
+                            assert a.dtype == b.dtype and a.shape == b.shape, key
+                            assert np.array_equal(a, b), (key, spec, seed, augment)
+                    assert got["images"] is slots["images"] and got["depth"] is slots["depth"]
+
+
+def test_worker_batches_in_shared_memory_equal_in_process_batches(root):
+    """One worker (same single lane as in-process): batches built in shared memory in the worker
+    are the in-process batches, tensor for tensor; images stay uint8."""
+    kw = dict(shards=root / "kubric" / "train", batch_size=2, seed=4, batches_per_epoch=3, **KW)
+    here, there = build_loader(num_workers=0, **kw), build_loader(num_workers=1, **kw)
+    here.set_position(0, 0)
+    there.set_position(0, 0)
+    a, b = list(here), list(there)
+    assert len(a) == len(b) == 3
+    for x, y in zip(a, b):
+        assert x.keys() == y.keys() and x["images"].dtype == torch.uint8
+        for k in x:
+            assert x[k].dtype == y[k].dtype and torch.equal(x[k], y[k]), k
+
+
+def test_collate_into_shared_memory_is_the_plain_collate():
+    from train.clips import ClipSpec, collate, make_clip_from_raw
+    from train.data import _BatchMemory
+    from pipeline import shards as shard_io
+
+    from .test_shards import make_sample
+
+    raw = shard_io.encode_sample(make_sample(s=4, h=56, w=84))
+    spec = ClipSpec(3, 42, 56)
+    clips = [make_clip_from_raw(raw, spec, np.random.default_rng(i), {}) for i in range(2)]
+    plain = collate(clips, 3, 42, 56, 16)
+    memory = _BatchMemory(shared=True)
+    images = memory("images", (2, 3, 42, 56, 3), np.uint8)
+    slotted = [make_clip_from_raw(raw, spec, np.random.default_rng(i), {}, out={"images": images[i]}) for i in range(2)]
+    shared = memory.tensors_for(collate(slotted, 3, 42, 56, 16, empty=memory))
+    assert plain.keys() == shared.keys()
+    for k in plain:
+        assert isinstance(shared[k], torch.Tensor) and shared[k].is_shared(), k
+        assert torch.equal(torch.from_numpy(np.asarray(plain[k])), shared[k]), k
+
+
+def test_uint8_images_normalised_on_the_device_equal_float_images(root):
+    """The loader ships uint8 images (11 MB per 24x294x518 clip instead of 44 MB as float32);
+    targets.prepare turns them into the float [0, 1] images the released loader builds on the
+    CPU (ToTensor: x / 255 in float32), bit for bit."""
+    loader = build_loader(shards=root / "kubric" / "train", batch_size=2, num_workers=0, seed=2,
+                          batches_per_epoch=1, **KW)
+    loader.set_position(0, 0)
+    batch = next(iter(loader))
+    assert batch["images"].dtype == torch.uint8
+    got = targets.prepare(batch, "cpu", jitter=False)["images"]
+    want = torch.from_numpy(batch["images"].numpy().astype(np.float32) / 255.0).permute(0, 1, 4, 2, 3)
+    assert got.dtype == torch.float32 and torch.equal(got, want)

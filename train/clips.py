@@ -76,12 +76,64 @@ def _clip_frames(meta: dict, num_frames: int, spec: ClipSpec, rng: np.random.Gen
                          fixed_start=(meta["motion"] == "dense_rigid" or not augment))
 
 
-def make_clip_from_raw(raw: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True) -> dict:
-    """Undecoded window -> clip, decoding only the clip's frames (the same random draws, in the
-    same order, as make_clip on the fully decoded window, so the clip is the same)."""
+def make_clip_from_raw(raw: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True,
+                       out: dict | None = None) -> dict:
+    """Undecoded window -> clip: the same clip as `make_clip` on the fully decoded window (the same
+    random draws in the same order, the same pixels and numbers bit for bit; tested), made faster:
+
+    * only the clip's frames are decoded, one frame at a time, and each frame goes straight into
+      the clip: the crop (after the cover resize when there is one) is copied out of the decoded
+      JPEG into `out["images"]`, no (S,H,W,3) window stack is built;
+    * depth stays 16-bit codes through the crop (nearest resampling only selects pixels), and only
+      the cropped codes become float32, through the sample's 65 536-entry table
+      (`pipeline.shards.depth_lut`), instead of an `exp` over every pixel of the window;
+    * `out` ({"images": (S,h,w,3) uint8, "depth": (S,h,w) float32}, optional): arrays the clip is
+      written into, e.g. a slot of a batch in shared memory (train/data.py), so no later copy.
+
+    """
     meta = shard_io.decode_meta(raw)
     frames = _clip_frames(meta, int(meta["num_frames"]), spec, rng, cfg, augment)
-    return make_clip(shard_io.decode_sample(raw, frames=frames), spec, rng, cfg, augment, frames=frames)
+    sample = shard_io.decode_sample(raw, frames=frames, pixels=False)
+    key = sample["__key__"]
+    h, w = int(meta["height"]), int(meta["width"])
+    (rh, rw), (y0, x0), pm = crop_map((h, w), (spec.height, spec.width), tuple(cfg.get("zoom", (1.0, 1.0))),
+                                      rng, centre=not augment)
+    n = len(frames)
+    out = out or {}
+    rgb = out.get("images")
+    if rgb is None:
+        rgb = np.empty((n, spec.height, spec.width, 3), np.uint8)
+    depth_out = out.get("depth")
+    if depth_out is None:
+        depth_out = np.empty((n, spec.height, spec.width), np.float32)
+    rows, cols = geometry.nearest_source_index(pm, (spec.height, spec.width), (h, w))
+    row_sel, col_sel = _as_slice(rows), _as_slice(cols)
+    lut = shard_io.depth_lut(meta["depth_encoding"])
+    depth = depth_out  # unscaled depth first, normalised in place below
+    try:
+        for i, t in enumerate(frames):
+            frame = shard_io.decode_rgb(raw[f"rgb.{t:03d}.jpg"], f"{key} rgb {t}")
+            if frame.shape[:2] != (h, w):
+                raise shard_io.SchemaError(f"{key} rgb {t}: {frame.shape[:2]} is not the sample size {(h, w)}")
+            if (rh, rw) != (h, w):
+                frame = geometry.resize_rgb(frame, (rh, rw))
+            rgb[i] = frame[y0:y0 + spec.height, x0:x0 + spec.width]
+            code = shard_io.decode_depth_codes(raw[f"depth.{t:03d}.png"], f"{key} depth {t}")
+            if code.shape != (h, w):
+                raise shard_io.SchemaError(f"{key} depth {t}: {code.shape} is not the sample size {(h, w)}")
+            # Nearest resampling of the codes, then the table (codes are < 65536: "clip" never clips,
+            # it only lets numpy write into `out` unbuffered).
+            np.take(lut, code[row_sel][:, col_sel], out=depth[i], mode="clip")
+    except KeyError as exc:
+        raise shard_io.SchemaError(f"sample {key}: missing member {exc.args[0]}") from exc
+    return _finish_clip(sample, np.arange(n), int(frames[0]) == 0, pm, rgb, depth, depth_out, spec, rng, cfg, augment)
+
+
+def _as_slice(index: np.ndarray):
+    """A run of consecutive indices as a slice (a view instead of a gather; same elements)."""
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return slice(int(index[0]), int(index[0]) + index.size)
+    return index
 
 
 def make_clip(sample: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True,
@@ -91,14 +143,12 @@ def make_clip(sample: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict,
     `frames`: the window frames `sample` was decoded at (decode_sample(raw, frames=...)); the clip
     is then all of them, and the draw of the frames has already happened."""
     meta = sample["meta"]
-    motion = meta["motion"]
     if frames is None:
         idx = _clip_frames(meta, sample["rgb"].shape[0], spec, rng, cfg, augment)
         at_window_start = int(idx[0]) == 0
     else:
         idx = np.arange(len(frames))
         at_window_start = int(frames[0]) == 0
-    f0 = int(idx[0])
     h, w = sample["rgb"].shape[1:3]
     (rh, rw), (y0, x0), pm = crop_map((h, w), (spec.height, spec.width), tuple(cfg.get("zoom", (1.0, 1.0))),
                                       rng, centre=not augment)
@@ -107,6 +157,16 @@ def make_clip(sample: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict,
         rgb = np.stack([geometry.resize_rgb(f, (rh, rw)) for f in rgb])
     rgb = np.ascontiguousarray(rgb[:, y0:y0 + spec.height, x0:x0 + spec.width])
     depth = geometry.resize_nearest(sample["depth"][idx], pm, (spec.height, spec.width), row_axis=1)
+    return _finish_clip(sample, idx, at_window_start, pm, rgb, depth, None, spec, rng, cfg, augment)
+
+
+def _finish_clip(sample, idx, at_window_start, pm, rgb, depth, depth_out, spec, rng, cfg, augment) -> dict:
+    """The clip's geometry from its cropped images and depth: intrinsics, re-anchoring to the
+    clip's first camera, scale normalisation, motion annotations (shared by both paths above).
+    `depth_out`: where the normalised float32 depth is written (None: a new array)."""
+    meta = sample["meta"]
+    motion = meta["motion"]
+    f0 = int(idx[0])
     intrinsics = np.stack([pm.apply_to_intrinsics(k.astype(np.float64)) for k in sample["intrinsics"][idx]])
 
     # Re-anchor: the clip's world is its first camera.
@@ -118,9 +178,12 @@ def make_clip(sample: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict,
         raise ClipError(str(exc)) from exc
     norm = geometry.scale_transform(scale)
     cam2world = norm @ cam2world @ np.linalg.inv(norm)  # translations / scale
-    depth = depth / scale
+    if depth_out is None:
+        depth = (depth / scale).astype(np.float32)
+    else:  # the same float32 division, written in place (depth_out may be `depth` itself)
+        depth = np.divide(depth, scale, out=depth_out)
 
-    out = {"images": rgb, "depth": depth.astype(np.float32), "intrinsics": intrinsics.astype(np.float32),
+    out = {"images": rgb, "depth": depth, "intrinsics": intrinsics.astype(np.float32),
            "cam2world": cam2world.astype(np.float32), "motion": MOTION_IDS[motion],
            "scale": float(meta.get("scale_factor", 1.0)) * scale,
            "jitter": jitter_params(cfg.get("jitter", {}), rng, augment)}
@@ -164,19 +227,41 @@ def _tracks(sample, idx, at_window_start, pm, anchor, scale, spec, rng, max_trac
     return {"track_uv": out_uv, "track_xyz": out_xyz, "track_valid": out_valid, "track_vis": out_vis}
 
 
-def collate(clips: list[dict], frames: int, height: int, width: int, max_tracks: int) -> dict:
-    """Stack clips into numpy arrays; absent motion annotations become identity/zero padding."""
+def collate(clips: list[dict], frames: int, height: int, width: int, max_tracks: int,
+            empty=None) -> dict:
+    """Stack clips into numpy arrays; absent motion annotations become identity/zero padding.
+
+    `empty(name, shape, dtype)` allocates each batch array (default `np.empty`; the loader's
+    workers allocate in shared memory, so the batch is not copied again on its way to the main
+    process). A clip whose `images`/`depth` already are the batch's slot i (written there by
+    `make_clip_from_raw(out=...)`) is not copied."""
+    empty = empty or (lambda name, shape, dtype: np.empty(shape, dtype))
     b = len(clips)
     k1 = max([c["instance_se3"].shape[1] for c in clips if "instance_se3" in c] or [1])
-    batch = {name: np.stack([c[name] for c in clips]) for name in ("images", "depth", "intrinsics", "cam2world", "jitter")}
-    batch["motion"] = np.array([c["motion"] for c in clips], np.int64)
-    batch["scale"] = np.array([c["scale"] for c in clips], np.float32)
-    batch["instance_map"] = np.zeros((b, height, width), np.int64)
-    batch["instance_se3"] = np.tile(np.eye(4, dtype=np.float32), (b, frames, k1, 1, 1))
-    batch["track_uv"] = np.zeros((b, max_tracks, 2), np.float32)
-    batch["track_xyz"] = np.zeros((b, frames, max_tracks, 3), np.float32)
-    batch["track_valid"] = np.zeros((b, frames, max_tracks), bool)
-    batch["track_vis"] = np.zeros((b, frames, max_tracks), bool)
+
+    def zeros(name, shape, dtype):
+        array = empty(name, shape, dtype)
+        array[...] = 0
+        return array
+
+    batch = {}
+    for name in ("images", "depth", "intrinsics", "cam2world", "jitter"):
+        first = np.asarray(clips[0][name])
+        batch[name] = empty(name, (b,) + first.shape, first.dtype)
+        for i, c in enumerate(clips):
+            if not _is_slot(c[name], batch[name], i):
+                batch[name][i] = c[name]
+    batch["motion"] = empty("motion", (b,), np.int64)
+    batch["motion"][:] = [c["motion"] for c in clips]
+    batch["scale"] = empty("scale", (b,), np.float32)
+    batch["scale"][:] = np.array([c["scale"] for c in clips], np.float32)
+    batch["instance_map"] = zeros("instance_map", (b, height, width), np.int64)
+    batch["instance_se3"] = empty("instance_se3", (b, frames, k1, 4, 4), np.float32)
+    batch["instance_se3"][...] = np.eye(4, dtype=np.float32)
+    batch["track_uv"] = zeros("track_uv", (b, max_tracks, 2), np.float32)
+    batch["track_xyz"] = zeros("track_xyz", (b, frames, max_tracks, 3), np.float32)
+    batch["track_valid"] = zeros("track_valid", (b, frames, max_tracks), bool)
+    batch["track_vis"] = zeros("track_vis", (b, frames, max_tracks), bool)
     for i, c in enumerate(clips):
         if "instance_se3" in c:
             batch["instance_map"][i] = c["instance_map"]
@@ -185,3 +270,11 @@ def collate(clips: list[dict], frames: int, height: int, width: int, max_tracks:
             for name in ("track_uv", "track_xyz", "track_valid", "track_vis"):
                 batch[name][i] = c[name]
     return batch
+
+
+def _is_slot(array, batch_array: np.ndarray, i: int) -> bool:
+    """True when `array` is exactly slot i of `batch_array` (same memory, shape and strides)."""
+    slot = batch_array[i]
+    return (isinstance(array, np.ndarray) and array.shape == slot.shape and array.dtype == slot.dtype
+            and array.strides == slot.strides
+            and array.__array_interface__["data"][0] == slot.__array_interface__["data"][0])

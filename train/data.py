@@ -120,6 +120,42 @@ def _raw_stream(urls: list[str], rng: np.random.Generator, buffer: int, failures
         yield raw
 
 
+class _BatchMemory:
+    """Allocates the arrays of one batch (`collate(..., empty=...)`; numpy views are filled).
+
+    In a DataLoader worker they are allocated directly in shared memory, as torch's own
+    default_collate does in workers: the DataLoader then passes the batch to the main process by
+    handle instead of copying every array into shared memory first (a batch of 24 frames at
+    294x518 is 11 MB of uint8 images and 15 MB of float32 depth). A name asked for twice with the
+    same shape and dtype gets the same array (the clips are written into their batch slots)."""
+
+    def __init__(self, shared: bool):
+        self.shared = shared
+        self.tensors: dict[str, torch.Tensor] = {}
+        self.arrays: dict[str, np.ndarray] = {}
+
+    def __call__(self, name: str, shape: tuple, dtype) -> np.ndarray:
+        shape, dtype = tuple(int(n) for n in shape), np.dtype(dtype)
+        have = self.arrays.get(name)
+        if have is not None and have.shape == shape and have.dtype == dtype:
+            return have
+        if self.shared:
+            tdtype = torch.from_numpy(np.empty(0, dtype)).dtype
+            proto = torch.empty(0, dtype=tdtype)
+            storage = proto._typed_storage()._new_shared(int(np.prod(shape)), device="cpu")
+            tensor = proto.new(storage).view(shape)
+            self.tensors[name] = tensor
+            array = tensor.numpy()
+        else:
+            array = np.empty(shape, dtype)
+        self.arrays[name] = array
+        return array
+
+    def tensors_for(self, batch: dict) -> dict:
+        """The batch with each array this allocated in shared memory replaced by its tensor."""
+        return {k: self.tensors[k] if k in self.tensors and self.arrays[k] is v else v for k, v in batch.items()}
+
+
 class ClipStream(IterableDataset):
     """Batches (dicts of tensors) of one rank for one epoch, from a given batch index on."""
 
@@ -163,7 +199,8 @@ class ClipStream(IterableDataset):
         return np.arange(first, first + c.batch_size, dtype=np.int64)
 
     def lane_batches(self, lane: int) -> Iterator[dict]:
-        """Every batch of `lane` in this epoch, from the lane's first batch on (as numpy)."""
+        """Every batch of `lane` in this epoch, from the lane's first batch on (numpy arrays; in a
+        DataLoader worker the batch arrays are tensors in shared memory, see _BatchMemory)."""
         c = self.cfg
         failures = _Failures()
         streams = {n: _raw_stream(self.urls[n], _rng(c.seed, c.rank, lane, self.epoch, 1, d),
@@ -171,19 +208,24 @@ class ClipStream(IterableDataset):
                    for d, n in enumerate(self.names)}
         mix = _rng(c.seed, c.rank, lane, self.epoch, 2)
         reported = 0
+        shared = get_worker_info() is not None
         for index in range(lane, c.batches_per_epoch, self.lanes):
             spec, rng = self.batch_spec(index)
+            memory = _BatchMemory(shared)
+            images = memory("images", (c.batch_size, spec.frames, spec.height, spec.width, 3), np.uint8)
+            depth = memory("depth", (c.batch_size, spec.frames, spec.height, spec.width), np.float32)
             clips, dataset_ids = [], []
             while len(clips) < c.batch_size:
                 d = int(mix.choice(len(self.names), p=self.probs))
                 raw = next(streams[self.names[d]])
+                slot = {"images": images[len(clips)], "depth": depth[len(clips)]}
                 try:
-                    clips.append(make_clip_from_raw(raw, spec, rng, c.clip_cfg(), c.augment))
+                    clips.append(make_clip_from_raw(raw, spec, rng, c.clip_cfg(), c.augment, out=slot))
                     dataset_ids.append(d)
                     failures.ok()
                 except (shard_io.SchemaError, ClipError, ValueError, KeyError, OSError) as exn:
                     failures(exn)
-            batch = collate(clips, spec.frames, spec.height, spec.width, c.max_tracks)
+            batch = memory.tensors_for(collate(clips, spec.frames, spec.height, spec.width, c.max_tracks, empty=memory))
             batch["dataset"] = np.array(dataset_ids, np.int64)
             batch["episode"] = self.episode_ids(index)
             batch["batch_index"] = np.array(index, np.int64)
@@ -200,7 +242,7 @@ class ClipStream(IterableDataset):
         lane = (self.start + worker) % self.lanes
         for batch in self.lane_batches(lane):
             if int(batch["batch_index"]) >= self.start:
-                yield {k: torch.from_numpy(np.asarray(v)) for k, v in batch.items()}
+                yield {k: v if isinstance(v, torch.Tensor) else torch.from_numpy(np.asarray(v)) for k, v in batch.items()}
 
 
 class Loader:

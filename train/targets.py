@@ -66,7 +66,9 @@ def dense_translations(instance_map: torch.Tensor, instance_se3: torch.Tensor) -
 
 
 def prepare(batch: dict, device: torch.device | str, jitter: bool = True) -> dict:
-    """Loader batch -> model inputs and targets on `device` (float32)."""
+    """Loader batch -> model inputs and targets on `device` (float32). Images arrive as uint8
+    (B,S,H,W,3) (a quarter of float32's bytes through the loader's queues) and become float [0, 1]
+    here, on the device."""
     dev = torch.device(device)
     t = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
     images = t["images"].permute(0, 1, 4, 2, 3).float() / 255.0
