@@ -2,6 +2,7 @@
 against a per-file loader that reads the same scenes the way the released code does.
 
     python -m benchmarks.train_loader [--out DIR] [--clips 24] [--workers 0 1 2] [--repeats 3] [--profile]
+        [--clips-per-window 1 4 8]
 
 Data: the built-in sample generated at 518x518 (5 scenes, 24 frames), converted to shards at
 long side 518. The per-file baseline writes each scene as the released Kubric layout
@@ -10,7 +11,9 @@ instead of .pt -- same bytes, no pickle) and reads it like `kubric_motion.py`: P
 Lanczos resize to 518x518 + ToTensor per frame, the world points loaded whole, nearest-resized,
 scaled, and turned into per-frame displacements. Ours decodes the shard window (JPEG + 16-bit
 depth PNGs), picks the clip, crops 294x518, re-anchors and re-normalises; dense targets are then
-built on the training device (not counted here: they are GPU work).
+built on the training device (not counted here: they are GPU work). `--clips-per-window k` also
+times the loader cutting k clips from each decoded window (`data.clips_per_window`): the same
+kind of clip, but k of them share one decode of the window's frames.
 
 Every process runs one thread (torch and OpenCV), so "per worker" is one core's worth of work;
 each rate is the best of `--repeats` passes (the machine is shared) and the JSON records the load
@@ -102,11 +105,11 @@ def _cpu_s(pids: list[int]) -> float:
     return total
 
 
-def time_ours(shards: Path, clips: int, workers: int) -> tuple[float, float]:
+def time_ours(shards: Path, clips: int, workers: int, clips_per_window: int = 1) -> tuple[float, float]:
     """(clips/s, CPU ms per clip of the process(es) making the clips: the worker(s), or this one)."""
     loader = build_loader(shards=shards / "kubric" / "train", clip_frames=(24, 24), crop_sizes=[(294, 518)],
                           batch_size=1, num_workers=workers, seed=0, batches_per_epoch=clips + max(workers, 1) * 2,
-                          shuffle_buffer=2, stride_max=1)
+                          shuffle_buffer=2, stride_max=1, clips_per_window=clips_per_window)
     loader.set_position(0, 0)
     it = iter(loader)
     for _ in range(max(workers, 1) * 2):  # worker start-up and first shard opens are not throughput
@@ -179,6 +182,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--clips-per-window", type=int, nargs="+", default=[1],
+                    help="data.clips_per_window values to time (k > 1: k clips per decoded window)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     cv2.setNumThreads(1)  # inherited by the loader's worker processes
@@ -186,10 +191,12 @@ def main() -> None:
     res = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
            "load_before": os.getloadavg(), "cpus": os.cpu_count()}
     res["perfile_clips_per_s"] = max(time_perfile(files, max(4, args.clips // 4)) for _ in range(args.repeats))
-    for w in args.workers:
-        runs = [time_ours(shards, args.clips, w) for _ in range(args.repeats)]
-        res[f"ours_workers{w}_clips_per_s"] = max(r[0] for r in runs)
-        res[f"ours_workers{w}_cpu_ms_per_clip"] = min(r[1] for r in runs)
+    for k in args.clips_per_window:
+        tag = "ours" if k == 1 else f"ours_per_window{k}"
+        for w in args.workers:
+            runs = [time_ours(shards, args.clips, w, k) for _ in range(args.repeats)]
+            res[f"{tag}_workers{w}_clips_per_s"] = max(r[0] for r in runs)
+            res[f"{tag}_workers{w}_cpu_ms_per_clip"] = min(r[1] for r in runs)
     if args.profile:
         res["profile_ms"] = profile_clip(shards)
     res["load_after"] = os.getloadavg()

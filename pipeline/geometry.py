@@ -264,26 +264,46 @@ def depth_points_in_world(depth: np.ndarray, intrinsics: np.ndarray, cam2world: 
 
 
 def normalise_depth_scene(depth: np.ndarray, intrinsics: np.ndarray, cam2world: np.ndarray) -> float:
-    """The scale factor s of design.md: mean distance of all valid depth points to the origin.
+    """The scale factor s of design.md: mean distance of all valid (z > 0) depth points to the origin.
 
-    With p = z * ray and the pose (R, t): |R p + t|^2 = z^2 |ray|^2 + 2 z ray.(R^T t) + |t|^2, so
-    a frame costs a few (H,W) float32 operations and no (S,H,W,3) array is built; the sum is
-    accumulated in float64.
+    With p = z * ray, ray = K^-1 [u, v, 1], and the pose (R, t): |R p + t|^2 = z^2 |ray|^2 +
+    2 z ray.(R^T t) + |t|^2. ray.(R^T t) is affine in u and v, so it is a row vector plus a column
+    vector; |ray|^2 depends on K only and is computed once per distinct K. A frame thus costs a
+    few in-place (H,W) float32 passes and no (H,W,3) array; the sum is accumulated in float64.
+    Invalid pixels with z = 0 (the shards' invalid value) give exactly |t|^2, which is subtracted;
+    other invalid values (negative, NaN) are set to 0 first.
     """
     total, count = 0.0, 0
-    rays = ray_sq = rays_k = None
+    cached_k = kinv = ray_sq = None
     for d, k, c2w in zip(depth, intrinsics, cam2world):
-        if rays_k is None or not np.array_equal(k, rays_k):
-            rays_k = k
-            rays = camera_rays(np.asarray(k, np.float64), *d.shape).astype(np.float32)
-            ray_sq = (rays * rays).sum(-1)
-        c2w = np.asarray(c2w, np.float64)
-        offset = (c2w[:3, :3].T @ c2w[:3, 3]).astype(np.float32)
         z = np.asarray(d, np.float32)
-        sq = z * z * ray_sq + 2 * z * (rays @ offset) + np.float32(c2w[:3, 3] @ c2w[:3, 3])
-        valid = z > 0
-        total += float(np.sqrt(np.maximum(sq[valid], 0)).sum(dtype=np.float64))
-        count += int(valid.sum())
+        h, w = z.shape
+        k = np.asarray(k, np.float64)
+        if cached_k is None or not np.array_equal(k, cached_k) or ray_sq.shape != (h, w):
+            cached_k, kinv = k, np.linalg.inv(k)
+            u, v = pixel_grid(1, w)[0, :, 0], pixel_grid(h, 1)[:, 0, 1]
+            ray_sq = np.zeros((h, w), np.float32)
+            for c in range(3):  # component c of the rays: kinv[c] . [u, v, 1]
+                comp = (kinv[c, 0] * u + kinv[c, 2]).astype(np.float32)[None, :] + (kinv[c, 1] * v).astype(np.float32)[:, None]
+                ray_sq += comp * comp
+        n = int(np.count_nonzero(z > 0))
+        if n == 0:
+            continue
+        zeros = int(np.count_nonzero(z == 0))
+        if n + zeros < z.size:  # negative or NaN depth: invalid too
+            z = np.where(z > 0, z, np.float32(0))
+        c2w = np.asarray(c2w, np.float64)
+        t = c2w[:3, 3]
+        a = kinv.T @ (c2w[:3, :3].T @ t)  # ray.(R^T t) = a0 u + a1 v + a2
+        t_sq = np.float32(t @ t)
+        sq = z * ray_sq
+        sq += (2 * (a[0] * u + a[2])).astype(np.float32)[None, :]
+        sq += (2 * a[1] * v).astype(np.float32)[:, None]
+        sq *= z
+        sq += t_sq
+        np.sqrt(np.maximum(sq, 0, out=sq), out=sq)
+        total += float(sq.sum(dtype=np.float64)) - (z.size - n) * float(np.sqrt(t_sq))
+        count += n
     if count == 0:
         raise ValueError("no valid points to normalise the scale with")
     return total / count

@@ -130,3 +130,21 @@ def test_scale_normalisation_gives_mean_one():
     c2w_n[:, :3, 3] /= s
     pts = geo.depth_points_in_world(depth / s, k, c2w_n)
     assert geo.mean_point_distance(pts, depth > 0) == pytest.approx(1.0, rel=1e-6)  # float32 per-pixel terms
+
+
+def test_scale_normalisation_equals_the_brute_force_mean_distance():
+    """The separable per-frame form equals unprojecting every valid pixel and averaging its
+    distance, with skewed and per-frame intrinsics, zero, negative and NaN depth."""
+    rng = np.random.default_rng(1)
+    s, h, w = 3, 17, 23
+    depth = rng.uniform(0.5, 4, (s, h, w)).astype(np.float32)
+    depth[0, :3] = 0
+    depth[1, 2, :5] = -1
+    depth[2, 4, 4] = np.nan
+    k = np.stack([np.array([[30.0 + i, 0.7, 11.3], [0, 28, 8.1], [0, 0, 1]]) for i in range(s)])
+    c2w = geo.se3(Rotation.from_rotvec(rng.normal(size=(s, 3))).as_matrix(), 2 * rng.normal(size=(s, 3)))
+    dist = []
+    for z, kk, pose in zip(depth, k, c2w):
+        points = z[..., None].astype(np.float64) * geo.camera_rays(kk, h, w) @ pose[:3, :3].T + pose[:3, 3]
+        dist.append(np.linalg.norm(points, axis=-1)[z > 0])
+    assert geo.normalise_depth_scene(depth, k, c2w) == pytest.approx(np.concatenate(dist).mean(), rel=1e-7)

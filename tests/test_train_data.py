@@ -268,3 +268,85 @@ def test_uint8_images_normalised_on_the_device_equal_float_images(root):
     got = targets.prepare(batch, "cpu", jitter=False)["images"]
     want = torch.from_numpy(batch["images"].numpy().astype(np.float32) / 255.0).permute(0, 1, 4, 2, 3)
     assert got.dtype == torch.float32 and torch.equal(got, want)
+
+
+def test_clips_cut_from_one_kept_window_equal_fresh_clips_and_decode_each_frame_once(monkeypatch):
+    """A Window that keeps its frames gives, clip after clip, exactly the clips of a fresh decode
+    (dense-rigid and sparse-track windows), and decodes each JPEG and depth PNG at most once."""
+    from pipeline import shards as shard_io
+    from train import clips as clips_mod
+    from train.clips import ClipSpec, Window, make_clip_from_raw
+
+    from .test_shards import make_sample
+
+    sparse = make_sample(s=8, h=56, w=84)
+    sparse.meta["motion"] = "sparse_tracks"
+    sparse.instance_map = sparse.instance_se3 = None
+    rng = np.random.default_rng(2)
+    sparse.tracks = {"track_uv": rng.uniform(0, 80, (40, 2)), "track_xyz": rng.normal(size=(8, 40, 3)) + [0, 0, 5],
+                     "track_valid": np.ones((8, 40), bool), "track_vis": rng.random((8, 40)) > 0.2}
+    cfg = {"stride_max": 2, "zoom": (1.0, 1.2), "max_tracks": 64, "jitter": {"prob": 1.0, "brightness": 0.3}}
+    calls = []
+    real_rgb, real_depth = shard_io.decode_rgb, shard_io.decode_depth_codes
+    monkeypatch.setattr(clips_mod.shard_io, "decode_rgb", lambda data, what="": calls.append(what) or real_rgb(data, what))
+    monkeypatch.setattr(clips_mod.shard_io, "decode_depth_codes",
+                        lambda data, what="": calls.append(what) or real_depth(data, what))
+    for sample in (make_sample(s=8, h=56, w=84), sparse):
+        raw = shard_io.encode_sample(sample)
+        kept = Window(raw, keep_frames=True)
+        calls.clear()
+        for seed in range(5):  # different lengths, strides, starts (sparse), crops and jitter
+            spec = ClipSpec(frames=3 + seed % 3, height=42, width=56)
+            got = make_clip_from_raw(kept, spec, np.random.default_rng(seed), cfg)
+            before = len(calls)
+            want = make_clip_from_raw(raw, spec, np.random.default_rng(seed), cfg)
+            del calls[before:]  # only the kept window's decodes are counted
+            assert got.keys() == want.keys()
+            for key in want:
+                assert np.array_equal(np.asarray(got[key]), np.asarray(want[key])), key
+        assert len(calls) == len(set(calls)) > 0  # every frame decoded at most once
+
+
+def test_windows_repeat_and_stop_after_a_failure():
+    from train.data import _windows
+
+    out = list(_windows(iter([{"__key__": "a"}, {"__key__": "b"}]), 3))
+    assert [w.key for w in out] == ["a"] * 3 + ["b"] * 3 and out[0] is out[2] and out[0].keep_frames
+    assert not list(_windows(iter([{"__key__": "a"}]), 1))[0].keep_frames
+    seen = []
+    for window in _windows(iter([{"__key__": "a"}, {"__key__": "b"}]), 3):
+        seen.append(window.key)
+        window.failed = window.key == "a"
+    assert seen == ["a", "b", "b", "b"]
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_clips_per_window_batches_restart_exactly_and_read_fewer_windows(root, workers, monkeypatch):
+    """With clips_per_window = 3 a restart mid-epoch gives the same batches as a full pass, and the
+    loader reads a third as many windows as clips."""
+    kw = dict(shards=root / "kubric" / "train", batch_size=2, num_workers=workers, seed=4, batches_per_epoch=6,
+              clips_per_window=3, **KW)
+    loader = build_loader(**kw)
+    loader.set_position(0, 0)
+    full = list(loader)
+    loader.set_position(0, 3)
+    tail = list(loader)
+    assert [int(b["batch_index"]) for b in tail] == [3, 4, 5]
+    for a, b in zip(full[3:], tail):
+        assert all(torch.equal(a[k], b[k]) for k in a)
+    # Clips of one window: same scene, so the same depth pixels up to crop and scale; count the
+    # windows directly instead, in process.
+    from train import data as data_mod
+
+    made = []
+    real = data_mod.Window
+    monkeypatch.setattr(data_mod, "Window", lambda raw, keep_frames: made.append(raw["__key__"]) or real(raw, keep_frames))
+    one = build_loader(**{**kw, "num_workers": 0})
+    one.set_position(0, 0)
+    assert len(list(one)) == 6
+    assert len(made) == 4  # 12 clips, 3 per window
+
+
+def test_clips_per_window_must_be_positive(root):
+    with pytest.raises(ValueError, match="clips_per_window"):
+        build_loader(shards=root / "kubric" / "train", clips_per_window=0, batches_per_epoch=1)

@@ -76,10 +76,57 @@ def _clip_frames(meta: dict, num_frames: int, spec: ClipSpec, rng: np.random.Gen
                          fixed_start=(meta["motion"] == "dense_rigid" or not augment))
 
 
-def make_clip_from_raw(raw: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True,
+class Window:
+    """One undecoded shard window, decoded lazily and each part at most once: the meta and the
+    per-frame arrays (`decode_sample(pixels=False)`) on first use, a frame's JPEG and depth PNG
+    when a clip first needs that frame. With `keep_frames` the decoded frames are kept, so further
+    clips cut from the same window (the loader's `clips_per_window`) cost no decoding; without it
+    nothing of a frame is kept once its clip has it."""
+
+    def __init__(self, raw: dict, keep_frames: bool = False):
+        self.raw, self.keep_frames = raw, keep_frames
+        self.key = raw.get("__key__", "?")
+        self._sample: dict | None = None
+        self._frames: dict[tuple[str, int], np.ndarray] = {}
+        self.failed = False  # set by the loader when a clip from it failed: no more clips from it
+
+    @property
+    def sample(self) -> dict:
+        if self._sample is None:
+            self._sample = shard_io.decode_sample(self.raw, pixels=False)
+        return self._sample
+
+    def _decode(self, kind: str, t: int) -> np.ndarray:
+        frame = self._frames.get((kind, t))
+        if frame is not None:
+            return frame
+        meta = self.sample["meta"]
+        size = (int(meta["height"]), int(meta["width"]))
+        name = f"rgb.{t:03d}.jpg" if kind == "rgb" else f"depth.{t:03d}.png"
+        if name not in self.raw:
+            raise shard_io.SchemaError(f"sample {self.key}: missing member {name}")
+        what = f"{self.key} {kind} {t}"
+        frame = shard_io.decode_rgb(self.raw[name], what) if kind == "rgb" else shard_io.decode_depth_codes(self.raw[name], what)
+        if frame.shape[:2] != size:
+            raise shard_io.SchemaError(f"{what}: {frame.shape[:2]} is not the sample size {size}")
+        if self.keep_frames:
+            self._frames[(kind, t)] = frame
+        return frame
+
+    def rgb(self, t: int) -> np.ndarray:
+        """(H,W,3) uint8 RGB of window frame t."""
+        return self._decode("rgb", t)
+
+    def depth_codes(self, t: int) -> np.ndarray:
+        """(H,W) uint16 depth codes of window frame t (0 = invalid; `pipeline.shards.depth_lut`)."""
+        return self._decode("depth", t)
+
+
+def make_clip_from_raw(raw: dict | Window, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True,
                        out: dict | None = None) -> dict:
-    """Undecoded window -> clip: the same clip as `make_clip` on the fully decoded window (the same
-    random draws in the same order, the same pixels and numbers bit for bit; tested), made faster:
+    """Undecoded window (its members, or a `Window` to cut several clips from) -> clip: the same
+    clip as `make_clip` on the fully decoded window (the same random draws in the same order, the
+    same pixels and numbers bit for bit; tested), made faster:
 
     * only the clip's frames are decoded, one frame at a time, and each frame goes straight into
       the clip: the crop (after the cover resize when there is one) is copied out of the decoded
@@ -89,12 +136,11 @@ def make_clip_from_raw(raw: dict, spec: ClipSpec, rng: np.random.Generator, cfg:
       (`pipeline.shards.depth_lut`), instead of an `exp` over every pixel of the window;
     * `out` ({"images": (S,h,w,3) uint8, "depth": (S,h,w) float32}, optional): arrays the clip is
       written into, e.g. a slot of a batch in shared memory (train/data.py), so no later copy.
-
     """
-    meta = shard_io.decode_meta(raw)
+    window = raw if isinstance(raw, Window) else Window(raw)
+    sample = window.sample
+    meta = sample["meta"]
     frames = _clip_frames(meta, int(meta["num_frames"]), spec, rng, cfg, augment)
-    sample = shard_io.decode_sample(raw, frames=frames, pixels=False)
-    key = sample["__key__"]
     h, w = int(meta["height"]), int(meta["width"])
     (rh, rw), (y0, x0), pm = crop_map((h, w), (spec.height, spec.width), tuple(cfg.get("zoom", (1.0, 1.0))),
                                       rng, centre=not augment)
@@ -110,23 +156,15 @@ def make_clip_from_raw(raw: dict, spec: ClipSpec, rng: np.random.Generator, cfg:
     row_sel, col_sel = _as_slice(rows), _as_slice(cols)
     lut = shard_io.depth_lut(meta["depth_encoding"])
     depth = depth_out  # unscaled depth first, normalised in place below
-    try:
-        for i, t in enumerate(frames):
-            frame = shard_io.decode_rgb(raw[f"rgb.{t:03d}.jpg"], f"{key} rgb {t}")
-            if frame.shape[:2] != (h, w):
-                raise shard_io.SchemaError(f"{key} rgb {t}: {frame.shape[:2]} is not the sample size {(h, w)}")
-            if (rh, rw) != (h, w):
-                frame = geometry.resize_rgb(frame, (rh, rw))
-            rgb[i] = frame[y0:y0 + spec.height, x0:x0 + spec.width]
-            code = shard_io.decode_depth_codes(raw[f"depth.{t:03d}.png"], f"{key} depth {t}")
-            if code.shape != (h, w):
-                raise shard_io.SchemaError(f"{key} depth {t}: {code.shape} is not the sample size {(h, w)}")
-            # Nearest resampling of the codes, then the table (codes are < 65536: "clip" never clips,
-            # it only lets numpy write into `out` unbuffered).
-            np.take(lut, code[row_sel][:, col_sel], out=depth[i], mode="clip")
-    except KeyError as exc:
-        raise shard_io.SchemaError(f"sample {key}: missing member {exc.args[0]}") from exc
-    return _finish_clip(sample, np.arange(n), int(frames[0]) == 0, pm, rgb, depth, depth_out, spec, rng, cfg, augment)
+    for i, t in enumerate(frames):
+        frame = window.rgb(int(t))
+        if (rh, rw) != (h, w):
+            frame = geometry.resize_rgb(frame, (rh, rw))
+        rgb[i] = frame[y0:y0 + spec.height, x0:x0 + spec.width]
+        # Nearest resampling of the codes, then the table (codes are < 65536: "clip" never clips,
+        # it only lets numpy write into `out` unbuffered).
+        np.take(lut, window.depth_codes(int(t))[row_sel][:, col_sel], out=depth[i], mode="clip")
+    return _finish_clip(sample, frames, int(frames[0]) == 0, pm, rgb, depth, depth_out, spec, rng, cfg, augment)
 
 
 def _as_slice(index: np.ndarray):

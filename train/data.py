@@ -29,7 +29,7 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from pipeline import shards as shard_io
 
-from .clips import ClipError, ClipSpec, collate, make_clip_from_raw
+from .clips import ClipError, ClipSpec, Window, collate, make_clip_from_raw
 
 PATCH = 14
 
@@ -52,6 +52,10 @@ class LoaderConfig:
     batches_per_epoch: int = 100
     shuffle_buffer: int = 8
     augment: bool = True
+    # Clips cut from each decoded window before the next is read ("repeated augmentation"): 1
+    # reads a fresh window for every clip; k > 1 decodes a window once and draws k clips from it
+    # (own frames, crop and jitter each), for up to k times the clips per decoded frame.
+    clips_per_window: int = 1
 
     def clip_cfg(self) -> dict:
         return {"stride_max": self.stride_max, "zoom": self.zoom, "jitter": self.jitter, "max_tracks": self.max_tracks}
@@ -120,6 +124,17 @@ def _raw_stream(urls: list[str], rng: np.random.Generator, buffer: int, failures
         yield raw
 
 
+def _windows(raws: Iterator[dict], clips_per_window: int) -> Iterator[Window]:
+    """Each raw sample as a `Window`, handed out `clips_per_window` times in a row (its decoded
+    frames kept in between), or fewer once a clip from it has failed (`window.failed`)."""
+    for raw in raws:
+        window = Window(raw, keep_frames=clips_per_window > 1)
+        for _ in range(clips_per_window):
+            if window.failed:
+                break
+            yield window
+
+
 class _BatchMemory:
     """Allocates the arrays of one batch (`collate(..., empty=...)`; numpy views are filled).
 
@@ -174,6 +189,8 @@ class ClipStream(IterableDataset):
         lo, hi = cfg.clip_frames
         if not 1 <= lo <= hi:
             raise ValueError(f"clip_frames must be (min, max) with 1 <= min <= max, got {cfg.clip_frames}")
+        if int(cfg.clips_per_window) < 1:
+            raise ValueError(f"clips_per_window must be >= 1, got {cfg.clips_per_window}")
         for hw in cfg.crop_sizes:
             if hw[0] % PATCH or hw[1] % PATCH:
                 raise ValueError(f"crop size {tuple(hw)} is not a multiple of {PATCH}")
@@ -203,8 +220,8 @@ class ClipStream(IterableDataset):
         DataLoader worker the batch arrays are tensors in shared memory, see _BatchMemory)."""
         c = self.cfg
         failures = _Failures()
-        streams = {n: _raw_stream(self.urls[n], _rng(c.seed, c.rank, lane, self.epoch, 1, d),
-                                  c.shuffle_buffer, failures)
+        streams = {n: _windows(_raw_stream(self.urls[n], _rng(c.seed, c.rank, lane, self.epoch, 1, d),
+                                           c.shuffle_buffer, failures), c.clips_per_window)
                    for d, n in enumerate(self.names)}
         mix = _rng(c.seed, c.rank, lane, self.epoch, 2)
         reported = 0
@@ -217,13 +234,14 @@ class ClipStream(IterableDataset):
             clips, dataset_ids = [], []
             while len(clips) < c.batch_size:
                 d = int(mix.choice(len(self.names), p=self.probs))
-                raw = next(streams[self.names[d]])
+                window = next(streams[self.names[d]])
                 slot = {"images": images[len(clips)], "depth": depth[len(clips)]}
                 try:
-                    clips.append(make_clip_from_raw(raw, spec, rng, c.clip_cfg(), c.augment, out=slot))
+                    clips.append(make_clip_from_raw(window, spec, rng, c.clip_cfg(), c.augment, out=slot))
                     dataset_ids.append(d)
                     failures.ok()
                 except (shard_io.SchemaError, ClipError, ValueError, KeyError, OSError) as exn:
+                    window.failed = True  # its further clips would fail alike (or be too short)
                     failures(exn)
             batch = memory.tensors_for(collate(clips, spec.frames, spec.height, spec.width, c.max_tracks, empty=memory))
             batch["dataset"] = np.array(dataset_ids, np.int64)

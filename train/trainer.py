@@ -117,7 +117,8 @@ class Trainer:
             crop_sizes=[tuple(x) for x in d["crop_sizes"]], zoom=tuple(d["zoom"]), jitter=dict(d["jitter"]),
             max_tracks=d["max_tracks"], batch_size=d["batch_size"], num_workers=d["num_workers"],
             seed=int(self.t["seed"]) * 1000 + st.index, rank=self.dist.rank, world_size=self.dist.world_size,
-            batches_per_epoch=st.steps_per_epoch * self.t["accumulation"], shuffle_buffer=d["shuffle_buffer"])
+            batches_per_epoch=st.steps_per_epoch * self.t["accumulation"], shuffle_buffer=d["shuffle_buffer"],
+            clips_per_window=int(d.get("clips_per_window", 1)))
 
     # ------------------------------------------------------------------ run
 

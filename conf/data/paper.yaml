@@ -16,4 +16,6 @@ max_tracks: 2048           # sparse tracks per clip (padded)
 batch_size: 1              # clips per GPU (paper/released)
 num_workers: 2             # loader workers per rank (= deterministic data lanes)
 shuffle_buffer: 8          # raw samples per lane shuffle buffer
+clips_per_window: 1        # clips cut from each decoded window (1: a fresh window per clip;
+                           # k > 1 amortises decoding over k correlated clips, RESULTS-train.md §1)
 sample: null               # null: shards must exist; see data/smoke.yaml

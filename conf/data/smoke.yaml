@@ -10,6 +10,8 @@ max_tracks: 256
 batch_size: 1
 num_workers: 0
 shuffle_buffer: 2
+clips_per_window: 1        # clips cut from each decoded window (1: a fresh window per clip;
+                           # k > 1 amortises decoding over k correlated clips, RESULTS-train.md §1)
 sample:                    # made under <root> when <root>/kubric/train has no shards
   dataset: kubric
   long_side: 112
