@@ -2,7 +2,7 @@
 against a per-file loader that reads the same scenes the way the released code does.
 
     python -m benchmarks.train_loader [--out DIR] [--clips 24] [--workers 0 1 2] [--repeats 3] [--profile]
-        [--clips-per-window 1 4 8]
+        [--clips-per-window 1 4 8] [--worker-modes process thread]
 
 Data: the built-in sample generated at 518x518 (5 scenes, 24 frames), converted to shards at
 long side 518. The per-file baseline writes each scene as the released Kubric layout
@@ -13,7 +13,9 @@ scaled, and turned into per-frame displacements. Ours decodes the shard window (
 depth PNGs), picks the clip, crops 294x518, re-anchors and re-normalises; dense targets are then
 built on the training device (not counted here: they are GPU work). `--clips-per-window k` also
 times the loader cutting k clips from each decoded window (`data.clips_per_window`): the same
-kind of clip, but k of them share one decode of the window's frames.
+kind of clip, but k of them share one decode of the window's frames. `--worker-modes thread` also
+times the loader's lanes as threads of this process (`data.worker_mode=thread`): no worker
+processes, so no batch hand-off through shared memory.
 
 Every process runs one thread (torch and OpenCV), so "per worker" is one core's worth of work;
 each rate is the best of `--repeats` passes (the machine is shared) and the JSON records the load
@@ -105,11 +107,13 @@ def _cpu_s(pids: list[int]) -> float:
     return total
 
 
-def time_ours(shards: Path, clips: int, workers: int, clips_per_window: int = 1) -> tuple[float, float]:
+def time_ours(shards: Path, clips: int, workers: int, clips_per_window: int = 1,
+              worker_mode: str = "process") -> tuple[float, float]:
     """(clips/s, CPU ms per clip of the process(es) making the clips: the worker(s), or this one)."""
     loader = build_loader(shards=shards / "kubric" / "train", clip_frames=(24, 24), crop_sizes=[(294, 518)],
                           batch_size=1, num_workers=workers, seed=0, batches_per_epoch=clips + max(workers, 1) * 2,
-                          shuffle_buffer=2, stride_max=1, clips_per_window=clips_per_window)
+                          shuffle_buffer=2, stride_max=1, clips_per_window=clips_per_window,
+                          worker_mode=worker_mode)
     loader.set_position(0, 0)
     it = iter(loader)
     for _ in range(max(workers, 1) * 2):  # worker start-up and first shard opens are not throughput
@@ -184,6 +188,8 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--clips-per-window", type=int, nargs="+", default=[1],
                     help="data.clips_per_window values to time (k > 1: k clips per decoded window)")
+    ap.add_argument("--worker-modes", nargs="+", default=["process"], choices=["process", "thread"],
+                    help="data.worker_mode values to time for worker counts > 0")
     args = ap.parse_args()
     torch.set_num_threads(1)
     cv2.setNumThreads(1)  # inherited by the loader's worker processes
@@ -192,11 +198,14 @@ def main() -> None:
            "load_before": os.getloadavg(), "cpus": os.cpu_count()}
     res["perfile_clips_per_s"] = max(time_perfile(files, max(4, args.clips // 4)) for _ in range(args.repeats))
     for k in args.clips_per_window:
-        tag = "ours" if k == 1 else f"ours_per_window{k}"
-        for w in args.workers:
-            runs = [time_ours(shards, args.clips, w, k) for _ in range(args.repeats)]
-            res[f"{tag}_workers{w}_clips_per_s"] = max(r[0] for r in runs)
-            res[f"{tag}_workers{w}_cpu_ms_per_clip"] = min(r[1] for r in runs)
+        for mode in args.worker_modes:
+            tag = ("ours" if k == 1 else f"ours_per_window{k}") + ("" if mode == "process" else "_threads")
+            for w in args.workers:
+                if w == 0 and mode == "thread":
+                    continue  # in-process is one and the same
+                runs = [time_ours(shards, args.clips, w, k, mode) for _ in range(args.repeats)]
+                res[f"{tag}_workers{w}_clips_per_s"] = max(r[0] for r in runs)
+                res[f"{tag}_workers{w}_cpu_ms_per_clip"] = min(r[1] for r in runs)
     if args.profile:
         res["profile_ms"] = profile_clip(shards)
     res["load_after"] = os.getloadavg()

@@ -350,3 +350,36 @@ def test_clips_per_window_batches_restart_exactly_and_read_fewer_windows(root, w
 def test_clips_per_window_must_be_positive(root):
     with pytest.raises(ValueError, match="clips_per_window"):
         build_loader(shards=root / "kubric" / "train", clips_per_window=0, batches_per_epoch=1)
+
+
+@pytest.mark.parametrize("start", [0, 3])
+def test_thread_lanes_give_the_batches_of_worker_processes(root, start):
+    kw = dict(shards=root / "kubric" / "train", batch_size=2, num_workers=2, seed=6, batches_per_epoch=5,
+              clips_per_window=2, **KW)
+    procs, threads = build_loader(**kw), build_loader(**kw, worker_mode="thread")
+    for loader in (procs, threads):
+        loader.set_position(1, start)
+    a, b = list(procs), list(threads)
+    assert [int(x["batch_index"]) for x in b] == list(range(start, 5))
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x.keys() == y.keys() and all(torch.equal(x[k], y[k]) for k in x)
+
+
+def test_an_error_in_a_thread_lane_reaches_the_consumer(root, monkeypatch):
+    from train.data import ClipStream
+
+    real = ClipStream.lane_batches
+
+    def failing(self, lane):
+        if lane == 1:
+            raise RuntimeError("lane 1 broke")
+        yield from real(self, lane)
+
+    monkeypatch.setattr(ClipStream, "lane_batches", failing)
+    loader = build_loader(shards=root / "kubric" / "train", num_workers=2, worker_mode="thread", batches_per_epoch=4, **KW)
+    loader.set_position(0, 0)
+    with pytest.raises(RuntimeError, match="lane 1 broke"):
+        list(loader)
+    with pytest.raises(ValueError, match="worker_mode"):
+        build_loader(shards=root / "kubric" / "train", worker_mode="fibre", batches_per_epoch=1)

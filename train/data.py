@@ -18,6 +18,8 @@ number of failures its lane met since its previous batch, so the trainer can cou
 """
 from __future__ import annotations
 
+import queue
+import threading
 import warnings
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -56,6 +58,10 @@ class LoaderConfig:
     # reads a fresh window for every clip; k > 1 decodes a window once and draws k clips from it
     # (own frames, crop and jitter each), for up to k times the clips per decoded frame.
     clips_per_window: int = 1
+    # "process": DataLoader worker processes (batches handed over in shared memory); "thread": the
+    # lanes run in threads of this process (decoding and numpy release the GIL), so a batch is
+    # not copied or mapped anew on its way to the trainer. Same batches either way.
+    worker_mode: str = "process"
 
     def clip_cfg(self) -> dict:
         return {"stride_max": self.stride_max, "zoom": self.zoom, "jitter": self.jitter, "max_tracks": self.max_tracks}
@@ -189,6 +195,8 @@ class ClipStream(IterableDataset):
         lo, hi = cfg.clip_frames
         if not 1 <= lo <= hi:
             raise ValueError(f"clip_frames must be (min, max) with 1 <= min <= max, got {cfg.clip_frames}")
+        if cfg.worker_mode not in ("process", "thread"):
+            raise ValueError(f"worker_mode must be 'process' or 'thread', got {cfg.worker_mode!r}")
         if int(cfg.clips_per_window) < 1:
             raise ValueError(f"clips_per_window must be >= 1, got {cfg.clips_per_window}")
         for hw in cfg.crop_sizes:
@@ -260,7 +268,50 @@ class ClipStream(IterableDataset):
         lane = (self.start + worker) % self.lanes
         for batch in self.lane_batches(lane):
             if int(batch["batch_index"]) >= self.start:
-                yield {k: v if isinstance(v, torch.Tensor) else torch.from_numpy(np.asarray(v)) for k, v in batch.items()}
+                yield _tensors(batch)
+
+    def threaded(self, prefetch: int = 2) -> Iterator[dict]:
+        """The same batches in the same order, each lane in a thread of this process (at most
+        `prefetch` batches ahead per lane); an error in a lane is raised here."""
+        start, lanes = self.start, self.lanes
+        queues = [queue.Queue(maxsize=prefetch) for _ in range(lanes)]
+        stop = threading.Event()
+
+        def put(lane: int, item) -> bool:
+            while not stop.is_set():
+                try:
+                    queues[lane].put(item, timeout=0.1)
+                    return True
+                except queue.Full:
+                    continue
+            return False
+
+        def run(lane: int) -> None:
+            try:
+                for batch in self.lane_batches(lane):
+                    if int(batch["batch_index"]) >= start and not put(lane, ("batch", _tensors(batch))):
+                        return
+            except BaseException as exc:  # handed to the consumer, which raises it
+                put(lane, ("error", exc))
+
+        threads = [threading.Thread(target=run, args=(lane,), name=f"clip-lane-{lane}", daemon=True)
+                   for lane in range(lanes)]
+        for t in threads:
+            t.start()
+        try:
+            for index in range(start, self.cfg.batches_per_epoch):
+                kind, item = queues[index % lanes].get()
+                if kind == "error":
+                    raise item
+                yield item
+        finally:
+            stop.set()
+            for t in threads:
+                t.join()
+
+
+def _tensors(batch: dict) -> dict:
+    return {k: v if isinstance(v, torch.Tensor) else torch.from_numpy(np.asarray(v)) for k, v in batch.items()}
 
 
 class Loader:
@@ -281,6 +332,8 @@ class Loader:
         c = self.cfg
         if c.num_workers == 0:
             return iter(self.stream)
+        if c.worker_mode == "thread":
+            return self.stream.threaded()
         # Not persistent: each epoch's workers get the current position (and a fresh lane state).
         return iter(DataLoader(self.stream, batch_size=None, num_workers=c.num_workers,
                                prefetch_factor=2, persistent_workers=False))

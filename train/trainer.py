@@ -118,7 +118,7 @@ class Trainer:
             max_tracks=d["max_tracks"], batch_size=d["batch_size"], num_workers=d["num_workers"],
             seed=int(self.t["seed"]) * 1000 + st.index, rank=self.dist.rank, world_size=self.dist.world_size,
             batches_per_epoch=st.steps_per_epoch * self.t["accumulation"], shuffle_buffer=d["shuffle_buffer"],
-            clips_per_window=int(d.get("clips_per_window", 1)))
+            clips_per_window=int(d.get("clips_per_window", 1)), worker_mode=d.get("worker_mode", "process"))
 
     # ------------------------------------------------------------------ run
 

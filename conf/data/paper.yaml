@@ -18,4 +18,6 @@ num_workers: 2             # loader workers per rank (= deterministic data lanes
 shuffle_buffer: 8          # raw samples per lane shuffle buffer
 clips_per_window: 1        # clips cut from each decoded window (1: a fresh window per clip;
                            # k > 1 amortises decoding over k correlated clips, RESULTS-train.md §1)
+worker_mode: process       # loader lanes in worker processes, or "thread": threads of the trainer
+                           # process, no shared-memory hand-off (same batches)
 sample: null               # null: shards must exist; see data/smoke.yaml

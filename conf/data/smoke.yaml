@@ -12,6 +12,8 @@ num_workers: 0
 shuffle_buffer: 2
 clips_per_window: 1        # clips cut from each decoded window (1: a fresh window per clip;
                            # k > 1 amortises decoding over k correlated clips, RESULTS-train.md §1)
+worker_mode: process       # loader lanes in worker processes, or "thread": threads of the trainer
+                           # process, no shared-memory hand-off (same batches)
 sample:                    # made under <root> when <root>/kubric/train has no shards
   dataset: kubric
   long_side: 112
