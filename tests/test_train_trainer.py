@@ -105,3 +105,17 @@ def test_nan_guard_skips_counts_and_stops(root, tmp_path, monkeypatch):
     cfg = smoke_config(root, tmp_path / "nan2", *FAST, "trainer.max_nan_skips=2")
     with pytest.raises(NonFiniteError, match="3 consecutive steps"):
         Trainer(cfg, distributed.setup("cpu")).run()
+
+
+def test_thread_lanes_train_and_resume_exactly_like_worker_processes(root, tmp_path):
+    """Two thread lanes with two clips per window, stopped at step 5 and restarted to step 10: the
+    losses equal those of one uninterrupted run with two worker processes."""
+    extra = (*FAST, "data.num_workers=2", "data.clips_per_window=2")
+    main_plain(smoke_config(root, tmp_path / "processes", "trainer.max_steps=10", *extra))
+    threads = (*extra, "data.worker_mode=thread")
+    main_plain(smoke_config(root, tmp_path / "threads", "trainer.max_steps=5", *threads))
+    main_plain(smoke_config(root, tmp_path / "threads", "trainer.max_steps=10", *threads))
+    a, b = _metrics(tmp_path / "processes"), _metrics(tmp_path / "threads")
+    assert [m["step"] for m in b] == list(range(1, 11))
+    keys = ["loss", "dense_fg", "dense_bg", "entropy", "pseudo", "singular", "lr", "grad_norm"]
+    assert [[m[k] for k in keys] for m in a] == [[m[k] for k in keys] for m in b]
