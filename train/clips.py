@@ -174,19 +174,11 @@ def _as_slice(index: np.ndarray):
     return index
 
 
-def make_clip(sample: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True,
-              frames: np.ndarray | None = None) -> dict:
-    """Decoded window (pipeline.shards.decode_sample) -> fixed-shape numpy clip.
-
-    `frames`: the window frames `sample` was decoded at (decode_sample(raw, frames=...)); the clip
-    is then all of them, and the draw of the frames has already happened."""
-    meta = sample["meta"]
-    if frames is None:
-        idx = _clip_frames(meta, sample["rgb"].shape[0], spec, rng, cfg, augment)
-        at_window_start = int(idx[0]) == 0
-    else:
-        idx = np.arange(len(frames))
-        at_window_start = int(frames[0]) == 0
+def make_clip(sample: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True) -> dict:
+    """Decoded window (pipeline.shards.decode_sample) -> fixed-shape numpy clip (validation, and the
+    reference `make_clip_from_raw` is tested against)."""
+    idx = _clip_frames(sample["meta"], sample["rgb"].shape[0], spec, rng, cfg, augment)
+    at_window_start = int(idx[0]) == 0
     h, w = sample["rgb"].shape[1:3]
     (rh, rw), (y0, x0), pm = crop_map((h, w), (spec.height, spec.width), tuple(cfg.get("zoom", (1.0, 1.0))),
                                       rng, centre=not augment)
