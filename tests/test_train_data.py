@@ -135,6 +135,22 @@ def test_corrupt_shards_are_skipped_and_counted(root, tmp_path):
     assert sum(int(b["errors"]) for b in batches) > 0
 
 
+CLIP_CFG = {"stride_max": 2, "zoom": (1.0, 1.2), "max_tracks": 64, "jitter": {"prob": 1.0, "brightness": 0.3}}
+
+
+def _sparse_track_sample(frames: int, seed: int):
+    """A sparse-track window (test_shards.make_sample without instances, 40 random tracks)."""
+    from .test_shards import make_sample
+
+    sample = make_sample(s=frames, h=56, w=84)
+    sample.meta["motion"] = "sparse_tracks"
+    sample.instance_map = sample.instance_se3 = None
+    rng = np.random.default_rng(seed)
+    sample.tracks = {"track_uv": rng.uniform(0, 80, (40, 2)), "track_xyz": rng.normal(size=(frames, 40, 3)) + [0, 0, 5],
+                     "track_valid": np.ones((frames, 40), bool), "track_vis": rng.random((frames, 40)) > 0.2}
+    return sample
+
+
 def test_decoding_only_the_clip_frames_gives_the_same_clip():
     """make_clip_from_raw (decodes the clip's frames only) == make_clip on the full window, for a
     dense-rigid window and for a sparse-track window whose clip starts after frame 0."""
@@ -146,13 +162,8 @@ def test_decoding_only_the_clip_frames_gives_the_same_clip():
     from .test_shards import make_sample
 
     dense = make_sample(s=6, h=56, w=84)
-    sparse = make_sample(s=6, h=56, w=84)
-    sparse.meta["motion"] = "sparse_tracks"
-    sparse.instance_map = sparse.instance_se3 = None
-    rng = np.random.default_rng(5)
-    sparse.tracks = {"track_uv": rng.uniform(0, 80, (40, 2)), "track_xyz": rng.normal(size=(6, 40, 3)) + [0, 0, 5],
-                     "track_valid": np.ones((6, 40), bool), "track_vis": rng.random((6, 40)) > 0.2}
-    cfg = {"stride_max": 2, "zoom": (1.0, 1.2), "max_tracks": 64, "jitter": {"prob": 1.0, "brightness": 0.3}}
+    sparse = _sparse_track_sample(6, seed=5)
+    cfg = CLIP_CFG
     spec = ClipSpec(frames=3, height=42, width=56)
     for sample in (dense, sparse):
         raw = shard_io.encode_sample(sample)
@@ -279,13 +290,8 @@ def test_clips_cut_from_one_kept_window_equal_fresh_clips_and_decode_each_frame_
 
     from .test_shards import make_sample
 
-    sparse = make_sample(s=8, h=56, w=84)
-    sparse.meta["motion"] = "sparse_tracks"
-    sparse.instance_map = sparse.instance_se3 = None
-    rng = np.random.default_rng(2)
-    sparse.tracks = {"track_uv": rng.uniform(0, 80, (40, 2)), "track_xyz": rng.normal(size=(8, 40, 3)) + [0, 0, 5],
-                     "track_valid": np.ones((8, 40), bool), "track_vis": rng.random((8, 40)) > 0.2}
-    cfg = {"stride_max": 2, "zoom": (1.0, 1.2), "max_tracks": 64, "jitter": {"prob": 1.0, "brightness": 0.3}}
+    sparse = _sparse_track_sample(8, seed=2)
+    cfg = CLIP_CFG
     calls = []
     real_rgb, real_depth = shard_io.decode_rgb, shard_io.decode_depth_codes
     monkeypatch.setattr(clips_mod.shard_io, "decode_rgb", lambda data, what="": calls.append(what) or real_rgb(data, what))
