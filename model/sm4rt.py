@@ -44,12 +44,12 @@ def normalize_imagenet(images: torch.Tensor) -> torch.Tensor:
 class SM4RTOutput:
     """Network outputs; see the package docstring for shapes. Indexable like a dict."""
 
-    depth: torch.Tensor
-    depth_conf: torch.Tensor
-    pose_enc: torch.Tensor
-    cam2world: torch.Tensor
-    intrinsics: torch.Tensor
-    points: torch.Tensor
+    depth: torch.Tensor | None  # None (and the five below) when run with scene_heads=False
+    depth_conf: torch.Tensor | None
+    pose_enc: torch.Tensor | None
+    cam2world: torch.Tensor | None
+    intrinsics: torch.Tensor | None
+    points: torch.Tensor | None
     base_logits: torch.Tensor
     weights: torch.Tensor
     twists_raw: torch.Tensor
@@ -120,11 +120,17 @@ class SM4RT(nn.Module):
         self.motion_encoder.activation_checkpointing = enabled
 
     def forward(self, images: torch.Tensor, points0: torch.Tensor | None = None, *,
-                return_dense_se3: bool = False, return_intermediates: bool = False) -> SM4RTOutput:
+                return_dense_se3: bool = False, return_intermediates: bool = False,
+                scene_heads: bool = True) -> SM4RTOutput:
         """images: (B, S, 3, H, W) float RGB in [0, 1], H and W multiples of the patch size.
         points0: optional (B, H, W, 3) source points (e.g. ground truth in training) in the
-        output world frame; by default P0 comes from the predicted frame-0 depth."""
+        output world frame; by default P0 comes from the predicted frame-0 depth.
+        scene_heads=False skips the depth and camera heads (their outputs are None) and needs
+        `points0`: the motion outputs do not depend on them, so training with ground-truth P0 and
+        no geometry loss (stage I) does not pay for a dense depth decoder it never reads."""
         cfg = self.cfg
+        if not scene_heads and points0 is None:
+            raise ValueError("scene_heads=False needs points0 (P0 otherwise comes from the depth head)")
         b, s, _, height, width = images.shape
         p = cfg.patch_size
         if height % p or width % p:
@@ -142,9 +148,11 @@ class SM4RT(nn.Module):
                                          record["motion"] if record else None)
 
         with _autocast(device_type, None):
-            depth, depth_conf = self.depth_head.predict([f.float() for f in trunk.features], h, w, height, width)
-            pose_enc = self.camera_head(trunk.camera_tokens.float())
-            cam2world, intrinsics = decode_pose(pose_enc, height, width)
+            depth = depth_conf = pose_enc = cam2world = intrinsics = None
+            if scene_heads:
+                depth, depth_conf = self.depth_head.predict([f.float() for f in trunk.features], h, w, height, width)
+                pose_enc = self.camera_head(trunk.camera_tokens.float())
+                cam2world, intrinsics = decode_pose(pose_enc, height, width)
             n_tok = self.motion_encoder.num_tokens
             logits, weights = self.base_head.predict([m.float() for m in motion], n_tok, h, w, height, width)
             twists_raw = self.motion_head(motion[-1][:, :, : cfg.num_bases].float())
@@ -172,11 +180,12 @@ class SM4RT(nn.Module):
         else:
             # Paper: world = camera 0 exactly; twists as predicted, and at eval tracks re-centred
             # by group composition T_t T_0^-1, so frame 0 maps every point to itself.
-            relative = se3.invert(cam2world[:, :1]) @ cam2world[:, 1:]
-            eye = torch.eye(4, dtype=cam2world.dtype, device=cam2world.device).expand(relative.shape[0], 1, 4, 4)
-            cam2world = torch.cat((eye, relative), dim=1)
+            if cam2world is not None:
+                relative = se3.invert(cam2world[:, :1]) @ cam2world[:, 1:]
+                eye = torch.eye(4, dtype=cam2world.dtype, device=cam2world.device).expand(relative.shape[0], 1, 4, 4)
+                cam2world = torch.cat((eye, relative), dim=1)
             twists = twists_raw
-        points = unproject(depth, intrinsics, cam2world)
+        points = None if depth is None else unproject(depth, intrinsics, cam2world)
         if points0 is None:
             points0 = points[:, 0] if official else unproject(depth[:, 0], intrinsics[:, 0])
         compose = inference and not official

@@ -108,6 +108,31 @@ def test_training_mode_uses_given_points_and_raw_twists(images):
     assert torch.allclose(out.tracks, expected)
 
 
+@pytest.mark.parametrize("official", [True, False])
+def test_skipping_scene_heads_keeps_motion_outputs_and_gradients(images, official):
+    """scene_heads=False (stage I with GT P0): same tracks, weights and twists, same gradients of
+    the motion modules, no depth/camera outputs, and the depth head is never called."""
+    p0 = torch.randn(2, H, W, 3, generator=torch.Generator().manual_seed(1))
+    runs = []
+    for scene_heads in (True, False):
+        model = tiny(official_inference=official).train()
+        calls = []
+        model.depth_head.register_forward_hook(lambda *a: calls.append(1))
+        out = model(images, points0=p0, scene_heads=scene_heads)
+        out.tracks.square().mean().backward()
+        runs.append((out, model.motion_head.regression_head_v[0].weight.grad.clone(),
+                     model.trunk.blocks[1].mlp.w12.weight.grad.clone(), len(calls)))
+    (full, g_head, g_trunk, n_full), (lean, g_head2, g_trunk2, n_lean) = runs
+    for key in ("tracks", "weights", "twists", "points0"):
+        assert torch.equal(full[key], lean[key]), key
+    assert torch.equal(g_head, g_head2) and torch.equal(g_trunk, g_trunk2)
+    assert (n_full, n_lean) == (1, 0)
+    assert lean.depth is None and lean.cam2world is None and lean.points is None
+    assert "depth" not in lean.keys() and "tracks" in lean.keys()
+    with pytest.raises(ValueError, match="needs points0"):
+        model(images, scene_heads=False)
+
+
 def test_points_on_one_base_move_rigidly():
     g = torch.Generator().manual_seed(3)
     b, s, n, h, w = 2, 5, 4, 6, 7

@@ -111,3 +111,22 @@ def test_assignment_grad(mode):
 def test_assignment_grad_rejects_unknown():
     with pytest.raises(ValueError):
         _tiny(assignment_grad="gumbel")
+
+
+def test_trainer_skips_scene_heads_only_where_no_term_reads_them(tmp_path_factory, tmp_path, monkeypatch):
+    """Stages I and II (GT P0, no geometry term) run without the depth and camera heads; stage III
+    (predicted P0, depth/camera/scale losses) runs them."""
+    assert not objective.needs_scene_heads({"dense": 1.0, "entropy": 1.0})
+    assert objective.needs_scene_heads({"scale": 0.5}) and objective.needs_scene_heads({"camera": 1})
+    root = sample_shards(tmp_path_factory)
+    seen = []
+    forward = SM4RT.forward
+
+    def spy(self, images, points0=None, **kw):
+        if self.training:
+            seen.append(kw.get("scene_heads", True))
+        return forward(self, images, points0, **kw)
+
+    monkeypatch.setattr(SM4RT, "forward", spy)
+    main_plain(smoke_config(root, tmp_path, "validation.enabled=false", "trainer.threads=2"))
+    assert seen == [False] * 8 + [False] * 4 + [True] * 4  # smoke: I 8 steps, II 4, III 4

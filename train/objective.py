@@ -43,6 +43,13 @@ def ramped(cfg: Mapping, ramp: Mapping | None, epoch: float) -> dict:
     return c
 
 
+def needs_scene_heads(cfg: Mapping | None) -> bool:
+    """Whether a term with a non-zero weight reads the depth or camera head (the model can skip
+    both otherwise, given ground-truth P0)."""
+    c = {**DEFAULTS, **dict(cfg or {})}
+    return any(float(c[term]) for term in ("depth", "camera", "scale"))
+
+
 def compute(out, tg: dict, cfg: Mapping | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """(total loss, {term: unweighted value}) for model outputs `out` and targets `tg`
     (train/targets.py)."""

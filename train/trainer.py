@@ -221,13 +221,15 @@ class Trainer:
         present = torch.zeros(len(TERMS) + 1, device=device, dtype=torch.float64)
         finite, errors = True, 0
         gt_points0 = st.cfg.get("points0", "gt") == "gt"
+        weights = st.cfg["loss"] if loss_weights is None else loss_weights
+        scene_heads = not gt_points0 or objective.needs_scene_heads(weights)
         for i, batch in enumerate(micro):
             errors += int(batch["errors"])
             tg = targets.prepare(batch, device, jitter=bool(self.cfg["data"]["jitter"].get("enabled", True)))
             sync = contextlib.nullcontext() if (i == len(micro) - 1 or not self.dist.enabled) else net.no_sync()
             with sync:
-                out = net(tg["images"], points0=tg["points0"] if gt_points0 else None)
-                loss, terms = objective.compute(out, tg, st.cfg["loss"] if loss_weights is None else loss_weights)
+                out = net(tg["images"], points0=tg["points0"] if gt_points0 else None, scene_heads=scene_heads)
+                loss, terms = objective.compute(out, tg, weights)
                 if i == 0 and self.image_due:  # first clip of the step, outputs already computed
                     self.image_snapshot = visualise.snapshot(out, tg)
                 finite &= bool(torch.isfinite(loss))
