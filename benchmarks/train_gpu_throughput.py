@@ -7,7 +7,8 @@ and the loader's share of the step time. Needs a CUDA GPU; says so and exits 2 w
 Without --shards the built-in sample is generated at 518 px and converted once (CPU work before
 timing starts). Weights are random (throughput does not depend on them). Batches come from the
 real loader (train.data) with its workers; targets are built on the GPU (train.targets) and
-the step is the trainer's (bf16 autocast of trunk + motion encoder, AdamW, clipping).
+the step is the trainer's (bf16 autocast of trunk + motion encoder, AdamW, clipping; depth and
+camera heads skipped where no loss term reads them, and timed with them as the baseline).
 Paper reference: about 0.64 clips/s per RTX 5880 (8 GPUs, 5 days).
 """
 from __future__ import annotations
@@ -21,8 +22,8 @@ from pathlib import Path
 import torch
 
 
-def need_gpu() -> None:
-    if not torch.cuda.is_available():
+def need_gpu(device: str) -> None:
+    if device == "cuda" and not torch.cuda.is_available():
         print("train_gpu_throughput needs a CUDA GPU, and none is present (torch.cuda.is_available() is False): "
               "nothing was measured. Run it on a GPU machine.", file=sys.stderr)
         sys.exit(2)
@@ -38,14 +39,16 @@ def shards_for(args) -> Path:
                                        "seed": 0, "raw_size": 518})
 
 
-def run_stage(name: str, args, root: Path) -> dict:
+def run_stage(name: str, args, root: Path, scene_heads: bool) -> dict:
     from model import build_model
     from train import config as train_config
     from train import objective, optim, targets
     from train.data import build_loader
 
     st = train_config.load_stage(name)
-    device = torch.device("cuda")
+    device = torch.device(args.device)
+    cuda = device.type == "cuda"
+    sync = torch.cuda.synchronize if cuda else (lambda: None)
     mcfg = args.model
     model = build_model(mcfg)
     model.set_activation_checkpointing(args.checkpointing)
@@ -58,30 +61,31 @@ def run_stage(name: str, args, root: Path) -> dict:
                           batch_size=1, num_workers=args.workers, seed=0, batches_per_epoch=total, stride_max=1)
     loader.set_position(0, 0)
     it = iter(loader)
-    torch.cuda.reset_peak_memory_stats()
+    if cuda:
+        torch.cuda.reset_peak_memory_stats()
     wait = step_time = 0.0
     for i in range(total):
-        torch.cuda.synchronize()
+        sync()
         t0 = time.perf_counter()
         batch = next(it)
         t1 = time.perf_counter()
         optim.set_train_mode(model, frozen)
         tg = targets.prepare(batch, device)
-        out = model(tg["images"], points0=tg["points0"])
+        out = model(tg["images"], points0=tg["points0"], scene_heads=scene_heads)
         loss, _ = objective.compute(out, tg, st["loss"])
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(trainable, 1.0)
         opt.step()
-        torch.cuda.synchronize()
+        sync()
         t2 = time.perf_counter()
         if i >= args.warmup:
             wait += t1 - t0
             step_time += t2 - t0
-    return {"stage": name, "model": mcfg, "frames": args.frames, "size": list(args.size),
-            "activation_checkpointing": args.checkpointing, "gpu": torch.cuda.get_device_name(),
+    return {"stage": name, "scene_heads": scene_heads, "model": mcfg, "frames": args.frames, "size": list(args.size),
+            "activation_checkpointing": args.checkpointing, "gpu": torch.cuda.get_device_name() if cuda else "cpu",
             "clips_per_s": args.steps / step_time, "seconds_per_step": step_time / args.steps,
-            "loader_share": wait / step_time, "peak_memory_gib": torch.cuda.max_memory_allocated() / 2**30,
+            "loader_share": wait / step_time, "peak_memory_gib": torch.cuda.max_memory_allocated() / 2**30 if cuda else None,
             "trainable_params": sum(p.numel() for p in trainable)}
 
 
@@ -97,21 +101,30 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--checkpointing", action="store_true")
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_gpu/results.json"))
+    ap.add_argument("--device", default="cuda", help="cpu only to smoke-test the script (tests/)")
     args = ap.parse_args()
-    need_gpu()
+    need_gpu(args.device)
     torch.backends.cuda.matmul.allow_tf32 = True
     root = shards_for(args)
     results = []
+    from train import config as train_config
+    from train import objective
+
     for name in args.stages:
-        results.append(run_stage(name, args, root))
-        print(json.dumps(results[-1]), flush=True)
-        torch.cuda.empty_cache()
+        # As the trainer: the depth and camera heads run only where a loss term reads them; the
+        # stage is also timed with them, the baseline of the same run.
+        lean = not objective.needs_scene_heads(train_config.load_stage(name)["loss"])
+        for scene_heads in ((False, True) if lean else (True,)):
+            results.append(run_stage(name, args, root, scene_heads))
+            print(json.dumps(results[-1]), flush=True)
+            if torch.cuda.is_available():
+                torch.cuda.empty_cache()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1))
-    print("\n| stage | GPU | clips/s | s/step | loader share | peak GiB |\n|---|---|---|---|---|---|")
+    print("\n| stage | depth/camera heads | GPU | clips/s | s/step | loader share | peak GiB |\n|---|---|---|---|---|---|---|")
     for r in results:
-        print(f"| {r['stage']} | {r['gpu']} | {r['clips_per_s']:.3f} | {r['seconds_per_step']:.2f} | "
-              f"{r['loader_share']:.1%} | {r['peak_memory_gib']:.1f} |")
+        print(f"| {r['stage']} | {'run' if r['scene_heads'] else 'skipped'} | {r['gpu']} | {r['clips_per_s']:.3f} | {r['seconds_per_step']:.2f} | "
+              f"{r['loader_share']:.1%} | {r['peak_memory_gib'] or 0:.1f} |")
 
 
 if __name__ == "__main__":
