@@ -64,8 +64,10 @@ def test_two_process_gloo_ddp(tmp_path_factory, tmp_path):
     root = sample_shards(tmp_path_factory)
     run_dir = tmp_path / "run"
     # The whole smoke curriculum: 4 clips per epoch over 2 ranks = 2 steps per epoch.
+    # Stage II trains the trunk as well (nothing frozen) with no depth or camera term: the heads no
+    # term reads get no gradient, which DDP (find_unused_parameters=false) would reject.
     cfg = smoke_config(root, run_dir, "validation.enabled=false", "trainer.grad_clip=1e9", "trainer.threads=null",
-                       "trainer.checkpoint_every=1000")
+                       "trainer.checkpoint_every=1000", "++curriculum.overrides.II.freeze=[]")
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]

@@ -46,6 +46,12 @@ class StagePlan:
     first_step: int  # global step at which the stage starts
 
 
+def uses_scene_heads(stage_cfg: dict) -> bool:
+    """Whether a stage runs the depth and camera heads in training: P0 from predicted depth, or a
+    geometry term with a non-zero configured weight. Otherwise (stages I, II) they are skipped."""
+    return stage_cfg.get("points0", "gt") != "gt" or objective.needs_scene_heads(stage_cfg["loss"])
+
+
 def plan(stages: list[dict], world: int, batch_size: int, accumulation: int) -> list[StagePlan]:
     out, first = [], 0
     per_step = world * batch_size * accumulation
@@ -89,6 +95,9 @@ class Trainer:
         else:
             self.initialise(model, st)
         frozen = optim.freeze(model, st.cfg.get("freeze", []))
+        if not uses_scene_heads(st.cfg):
+            # Never run in this stage (train_step): frozen, so DDP and AdamW see no gradient-less weights.
+            frozen += [n for n in optim.freeze(model, ["depth_head", "camera_head"]) if n not in frozen]
         return model.to(self.dist.device), frozen
 
     def initialise(self, model, st: StagePlan) -> None:
@@ -222,7 +231,7 @@ class Trainer:
         finite, errors = True, 0
         gt_points0 = st.cfg.get("points0", "gt") == "gt"
         weights = st.cfg["loss"] if loss_weights is None else loss_weights
-        scene_heads = not gt_points0 or objective.needs_scene_heads(weights)
+        scene_heads = uses_scene_heads(st.cfg)
         for i, batch in enumerate(micro):
             errors += int(batch["errors"])
             tg = targets.prepare(batch, device, jitter=bool(self.cfg["data"]["jitter"].get("enabled", True)))
