@@ -2,7 +2,7 @@
 against a per-file loader that reads the same scenes the way the released code does.
 
     python -m benchmarks.train_loader [--out DIR] [--clips 24] [--workers 0 1 2] [--repeats 3] [--profile]
-        [--clips-per-window 1 4 8] [--worker-modes process thread]
+        [--clips-per-window 1 4 8] [--worker-modes process thread] [--resume-at N]
 
 Data: the built-in sample generated at 518x518 (5 scenes, 24 frames), converted to shards at
 long side 518. The per-file baseline writes each scene as the released Kubric layout
@@ -25,7 +25,9 @@ of its own, which holds up better than wall-clock rates while others use the mac
 several repetitions, ms): the image-decode floor (one JPEG, one 16-bit depth PNG at the sample's
 518x518), the rest of `make_clip_from_raw`, `normalise_depth_scene`, collation, and writing the
 batch into fresh shared memory (what a worker would pay to hand it to the main process if the
-batch were not allocated there in the first place, `train.data._BatchMemory`).
+batch were not allocated there in the first place, `train.data._BatchMemory`). `--resume-at N`
+adds the time to the first batch after a restart at batch N, replaying the skipped batches with
+and without decoding (`Loader.set_position(..., decode_replay=...)`).
 """
 from __future__ import annotations
 
@@ -127,6 +129,22 @@ def time_ours(shards: Path, clips: int, workers: int, clips_per_window: int = 1,
     return clips / wall, cpu / clips * 1000
 
 
+def time_restart(shards: Path, start: int) -> dict:
+    """Seconds to the first batch after a restart at batch `start` (one lane, 24x294x518 clips):
+    the skipped batches replayed with decoding (the safe default) and without (what the trainer
+    uses when the epoch had no data error before `start`)."""
+    out = {}
+    for decode in (True, False):
+        loader = build_loader(shards=shards / "kubric" / "train", clip_frames=(24, 24), crop_sizes=[(294, 518)],
+                              batch_size=1, num_workers=0, seed=0, batches_per_epoch=start + 1, shuffle_buffer=2,
+                              stride_max=1)
+        loader.set_position(0, start, decode_replay=decode)
+        t0 = time.perf_counter()
+        next(iter(loader))
+        out["decode_replay_s" if decode else "fast_replay_s"] = time.perf_counter() - t0
+    return out
+
+
 def _best_ms(fn, repeats: int = 5, inner: int = 3) -> float:
     fn()
     best = float("inf")
@@ -190,6 +208,8 @@ def main() -> None:
                     help="data.clips_per_window values to time (k > 1: k clips per decoded window)")
     ap.add_argument("--worker-modes", nargs="+", default=["process"], choices=["process", "thread"],
                     help="data.worker_mode values to time for worker counts > 0")
+    ap.add_argument("--resume-at", type=int, default=None,
+                    help="also time a restart at this batch (replay with and without decoding)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     cv2.setNumThreads(1)  # inherited by the loader's worker processes
@@ -208,6 +228,8 @@ def main() -> None:
                 res[f"{tag}_workers{w}_cpu_ms_per_clip"] = min(r[1] for r in runs)
     if args.profile:
         res["profile_ms"] = profile_clip(shards)
+    if args.resume_at is not None:
+        res[f"restart_at_{args.resume_at}"] = time_restart(shards, args.resume_at)
     res["load_after"] = os.getloadavg()
     print(json.dumps(res, indent=1))
 

@@ -100,9 +100,32 @@ def test_restart_position_gives_identical_batches(root, workers):
     assert [int(b["batch_index"]) for b in tail] == [3, 4]
     for a, b in zip(full[3:], tail):
         assert all(torch.equal(a[k], b[k]) for k in a)
+    loader.set_position(1, 3, decode_replay=False)  # nothing failed: replay without decoding
+    fast = list(loader)
+    assert len(fast) == 2 and all(torch.equal(a[k], b[k]) for a, b in zip(full[3:], fast) for k in a)
     loader.set_position(2, 0)
     other = list(loader)
     assert not torch.equal(other[0]["episode"], full[0]["episode"])
+
+
+@pytest.mark.parametrize("per_window", [1, 3])
+def test_replay_without_decoding_decodes_only_the_batches_served(root, monkeypatch, per_window):
+    from train import data as data_mod
+
+    kw = dict(shards=root / "kubric" / "train", batch_size=2, seed=8, batches_per_epoch=6,
+              clips_per_window=per_window, **KW)
+    loader = build_loader(**kw)
+    loader.set_position(0, 0)
+    full = list(loader)
+    made = []
+    real = data_mod.make_clip_from_raw
+    monkeypatch.setattr(data_mod, "make_clip_from_raw", lambda *a, **k: made.append(1) or real(*a, **k))
+    for decode_replay, clips in ((True, 12), (False, 4)):  # 6 batches x 2 clips, or only the last 2 batches'
+        made.clear()
+        loader.set_position(0, 4, decode_replay=decode_replay)
+        tail = list(loader)
+        assert len(made) == clips
+        assert all(torch.equal(a[k], b[k]) for a, b in zip(full[4:], tail) for k in a)
 
 
 def test_mixture_and_ranks_differ(root):

@@ -38,7 +38,7 @@ def test_resume_is_exact_across_epochs_and_stages(root, tmp_path):
     assert [[m[k] for k in keys] for m in a] == [[m[k] for k in keys] for m in b]
     state = checkpointing.load_latest(tmp_path / "resumed" / "checkpoints")
     assert state["step"] == 10 and state["stage"] == "II" and state["data_position"] == {
-        "epoch": 0, "batch": 2, "lanes": 2, "world_size": 1}
+        "epoch": 0, "batch": 2, "lanes": 2, "world_size": 1, "epoch_data_errors": 0}
     assert {"model", "optimizer", "rng", "schedule", "counters"} <= set(state)
     kept = checkpointing.list_checkpoints(tmp_path / "resumed" / "checkpoints")
     assert [p.name for p in kept] == ["step-00000005.pt", "step-00000008.pt", "step-00000010.pt"]
@@ -118,4 +118,43 @@ def test_thread_lanes_train_and_resume_exactly_like_worker_processes(root, tmp_p
     a, b = _metrics(tmp_path / "processes"), _metrics(tmp_path / "threads")
     assert [m["step"] for m in b] == list(range(1, 11))
     keys = ["loss", "dense_fg", "dense_bg", "entropy", "pseudo", "singular", "lr", "grad_norm"]
+    assert [[m[k] for k in keys] for m in a] == [[m[k] for k in keys] for m in b]
+
+
+def _with_undecodable_twins(train) -> None:
+    """Next to each shard three readable tars of its samples whose JPEGs are garbage: the reader
+    yields them, and their clips fail only when decoded."""
+    import io
+    import tarfile
+
+    for i, shard in enumerate(sorted(train.glob("*.tar")) * 3):  # 3 broken shards per good one
+        with tarfile.open(shard) as src, tarfile.open(train / f"broken-{i}.tar", "w") as dst:
+            for member in src.getmembers():
+                data = src.extractfile(member).read()
+                if member.name.endswith(".jpg"):
+                    data = b"not a jpeg" * 10
+                info = tarfile.TarInfo(member.name.replace("/", "/x", 1) if "/" in member.name else "x" + member.name)
+                info.size = len(data)
+                dst.addfile(info, io.BytesIO(data))
+
+
+def test_resume_is_exact_with_corrupt_shards(root, tmp_path):
+    """Most shards hold undecodable samples, so the epoch has data errors before the restart
+    point: the restart replays its batches with decoding (the failed clips fail alike and their
+    windows are replaced alike) and the losses equal an uninterrupted run's."""
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(root, data)
+    _with_undecodable_twins(data / "kubric" / "train")
+    extra = (*FAST, "data.num_workers=0")
+    with pytest.warns(UserWarning, match="skipping unreadable"):
+        main_plain(smoke_config(data, tmp_path / "straight", "trainer.max_steps=7", *extra))
+        main_plain(smoke_config(data, tmp_path / "resumed", "trainer.max_steps=6", *extra))
+    state = checkpointing.load_latest(tmp_path / "resumed" / "checkpoints")
+    assert state["data_position"]["batch"] == 2 and state["data_position"]["epoch_data_errors"] > 0
+    with pytest.warns(UserWarning, match="skipping unreadable"):
+        main_plain(smoke_config(data, tmp_path / "resumed", "trainer.max_steps=7", *extra))
+    a, b = _metrics(tmp_path / "straight"), _metrics(tmp_path / "resumed")
+    keys = ["loss", "dense_fg", "dense_bg", "lr", "grad_norm", "data_errors"]
     assert [[m[k] for k in keys] for m in a] == [[m[k] for k in keys] for m in b]

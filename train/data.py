@@ -8,9 +8,12 @@ Determinism (so a resumed run continues exactly):
   and its dataset mix come from its own generators, and each batch's clip parameters come from
   a generator keyed by the batch index. Nothing depends on pids, time or worker scheduling.
 * PyTorch's DataLoader hands batches out round robin starting at worker 0. To restart at batch
-  n0, worker w serves lane (n0 + w) % L after re-running (decoding included, so skipped corrupt
-  samples are skipped identically) the batches that lane produced before n0. The position of a
-  run is therefore just (epoch, n0), stored in its checkpoints.
+  n0, worker w serves lane (n0 + w) % L after replaying the batches that lane produced before n0.
+  The position of a run is therefore just (epoch, n0), stored in its checkpoints. The replay
+  re-runs the decoding (so skipped corrupt samples are skipped identically) unless the caller
+  knows that no clip before n0 failed (`set_position(..., decode_replay=False)`, what the trainer
+  passes when it counted no data error in the epoch so far): then each replayed clip took exactly
+  one window, and only the window stream and the dataset mix are advanced, without decoding.
 * Every rank runs the same number of batches per epoch, so DDP never waits on an exhausted rank.
 
 Corrupt or unreadable shards/samples are skipped with a warning; each batch carries `errors`, the
@@ -205,9 +208,10 @@ class ClipStream(IterableDataset):
         self.lanes = max(1, cfg.num_workers)
         self.epoch = 0
         self.start = 0
+        self.decode_replay = True
 
-    def set_position(self, epoch: int, start: int) -> None:
-        self.epoch, self.start = int(epoch), int(start)
+    def set_position(self, epoch: int, start: int, decode_replay: bool = True) -> None:
+        self.epoch, self.start, self.decode_replay = int(epoch), int(start), bool(decode_replay)
 
     def batch_spec(self, index: int) -> tuple[ClipSpec, np.random.Generator]:
         c = self.cfg
@@ -235,6 +239,12 @@ class ClipStream(IterableDataset):
         reported = 0
         shared = get_worker_info() is not None
         for index in range(lane, c.batches_per_epoch, self.lanes):
+            if index < self.start and not self.decode_replay:
+                # No clip before `start` failed: each took one window; advance the draws only.
+                for _ in range(c.batch_size):
+                    next(streams[self.names[int(mix.choice(len(self.names), p=self.probs))]])
+                reported = failures.count
+                continue
             spec, rng = self.batch_spec(index)
             memory = _BatchMemory(shared)
             images = memory("images", (c.batch_size, spec.frames, spec.height, spec.width, 3), np.uint8)
@@ -322,8 +332,10 @@ class Loader:
         self.stream = ClipStream(cfg)
         self.dataset_names = self.stream.names
 
-    def set_position(self, epoch: int, start: int = 0) -> None:
-        self.stream.set_position(epoch, start)
+    def set_position(self, epoch: int, start: int = 0, decode_replay: bool = True) -> None:
+        """Start the next pass at batch `start` of `epoch`. decode_replay=False: no clip of the
+        epoch before `start` failed, so the skipped batches are replayed without decoding."""
+        self.stream.set_position(epoch, start, decode_replay)
 
     def __len__(self) -> int:
         return self.cfg.batches_per_epoch - self.stream.start

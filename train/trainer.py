@@ -77,6 +77,8 @@ class Trainer:
         self.total_steps = self.plans[-1].first_step + self.plans[-1].total_steps
         self.max_steps = self.total_steps if self.t.get("max_steps") is None else min(int(self.t["max_steps"]), self.total_steps)
         self.counters = {"nan_skips": 0, "data_errors": 0}
+        # Data errors (all ranks) in the current epoch so far; None: unknown (an older checkpoint).
+        self.epoch_data_errors: int | None = 0
         self.stage: StagePlan | None = None
         self.frozen: list[str] = []
         self.step_hook = None  # tests: called as hook(trainer, model, batches, info) after each step
@@ -147,6 +149,7 @@ class Trainer:
                               "(and so the losses) will differ from an uninterrupted run", stacklevel=2)
             step = int(resume["step"])
             self.counters = dict(resume["counters"])
+            self.epoch_data_errors = pos.get("epoch_data_errors")
             start_stage = resume["stage_index"] + (1 if resume["stage_done"] else 0)
             resume_stage_state = None if resume["stage_done"] else resume
             if self.dist.is_main:
@@ -185,7 +188,11 @@ class Trainer:
         consecutive = 0
         while local < st.total_steps and step < self.max_steps:
             epoch = local // st.steps_per_epoch
-            loader.set_position(epoch, (local % st.steps_per_epoch) * accum)
+            start = (local % st.steps_per_epoch) * accum
+            if start == 0:
+                self.epoch_data_errors = 0
+            # Mid-epoch restart: the skipped batches are replayed without decoding if none failed.
+            loader.set_position(epoch, start, decode_replay=self.epoch_data_errors != 0)
             batches = iter(loader)
             while local < st.total_steps and step < self.max_steps and (local // st.steps_per_epoch) == epoch:
                 t0 = time.time()
@@ -262,6 +269,8 @@ class Trainer:
             torch.distributed.all_reduce(present)
         errors = int(self.dist.sum(errors))
         self.counters["data_errors"] += errors
+        if self.epoch_data_errors is not None:
+            self.epoch_data_errors += errors
         means = (sums / present.clamp(min=1)).tolist()
         info = {"skipped": not ok, "loss": means[0], "grad_norm": float(grad_norm), "data_errors_step": errors}
         info.update({name: means[j] for j, name in enumerate(TERMS, start=1) if present[j] > 0})
@@ -290,7 +299,8 @@ class Trainer:
                      "data_position": {"epoch": local // st.steps_per_epoch,
                                        "batch": (local % st.steps_per_epoch) * self.t["accumulation"],
                                        "lanes": max(1, self.cfg["data"]["num_workers"]),
-                                       "world_size": self.dist.world_size},
+                                       "world_size": self.dist.world_size,
+                                       "epoch_data_errors": self.epoch_data_errors},
                      "schedule": {"steps_per_epoch": st.steps_per_epoch, "total_steps": st.total_steps,
                                   "epochs": float(st.cfg["epochs"])},
                      "counters": dict(self.counters)}
