@@ -56,6 +56,7 @@ def run_stage(name: str, args, root: Path, scene_heads: bool) -> dict:
     model.to(device)
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = optim.build_optimizer(model, st["lr_max"], st["weight_decay"])
+    gt_points0 = st.get("points0", "gt") == "gt"  # as the trainer (stage III: from predicted depth)
     total = args.warmup + args.steps
     loader = build_loader(shards=root / "kubric" / "train", clip_frames=(args.frames, args.frames), crop_sizes=[tuple(args.size)],
                           batch_size=1, num_workers=args.workers, seed=0, batches_per_epoch=total, stride_max=1)
@@ -71,7 +72,7 @@ def run_stage(name: str, args, root: Path, scene_heads: bool) -> dict:
         t1 = time.perf_counter()
         optim.set_train_mode(model, frozen)
         tg = targets.prepare(batch, device)
-        out = model(tg["images"], points0=tg["points0"], scene_heads=scene_heads)
+        out = model(tg["images"], points0=tg["points0"] if gt_points0 else None, scene_heads=scene_heads)
         loss, _ = objective.compute(out, tg, st["loss"])
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -108,12 +109,12 @@ def main() -> None:
     root = shards_for(args)
     results = []
     from train import config as train_config
-    from train import objective
+    from train.trainer import uses_scene_heads
 
     for name in args.stages:
         # As the trainer: the depth and camera heads run only where a loss term reads them; the
         # stage is also timed with them, the baseline of the same run.
-        lean = not objective.needs_scene_heads(train_config.load_stage(name)["loss"])
+        lean = not uses_scene_heads(train_config.load_stage(name))
         for scene_heads in ((False, True) if lean else (True,)):
             results.append(run_stage(name, args, root, scene_heads))
             print(json.dumps(results[-1]), flush=True)
