@@ -124,7 +124,7 @@ def test_replay_without_decoding_decodes_only_the_batches_served(root, monkeypat
         made.clear()
         loader.set_position(0, 4, decode_replay=decode_replay)
         tail = list(loader)
-        assert len(made) == clips
+        assert len(tail) == 2 and len(made) == clips
         assert all(torch.equal(a[k], b[k]) for a, b in zip(full[4:], tail) for k in a)
 
 
