@@ -27,7 +27,7 @@ import io
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Callable, Iterable, Iterator
 
 import cv2
 import numpy as np
@@ -267,15 +267,41 @@ def shard_paths(path_or_paths: str | Path | Iterable[str | Path]) -> list[str]:
     return out
 
 
+def _shard_files(urls: Iterable[str], handler: Callable[[Exception], bool]) -> Iterator[dict]:
+    """The tar members of each shard in turn, each shard followed by webdataset's end marker. A
+    shard's file is closed once read, or when the iteration is dropped inside it (webdataset's own
+    opener leaves both to the garbage collector: an "unclosed file" per shard)."""
+    from webdataset.gopen import gopen
+    from webdataset.tariterators import tar_file_expander
+
+    for url in urls:
+        try:
+            stream = gopen(url)
+        except Exception as exn:  # noqa: BLE001 - the handler reports it, or re-raises
+            exn.args = exn.args + (url,)
+            if handler(exn):
+                continue
+            raise
+        try:
+            yield from tar_file_expander([{"url": url, "stream": stream}], handler=handler)
+        finally:
+            stream.close()
+
+
+def tar_samples(urls: Iterable[str], handler: Callable[[Exception], bool] | None = None) -> Iterator[dict]:
+    """Undecoded samples ({"__key__", "__url__", member: bytes}) of the shards at `urls` (paths or
+    webdataset URLs; any iterable, endless too), in order. `handler(exn)` returns True to skip
+    unreadable data; by default errors are raised."""
+    from webdataset.handlers import reraise_exception
+    from webdataset.tariterators import group_by_keys
+
+    handler = handler or reraise_exception
+    return group_by_keys(_shard_files(urls, handler), handler=handler)
+
+
 def iter_raw_samples(path_or_paths) -> Iterator[dict]:
     """Undecoded samples ({member: bytes}) of the given shards, in order."""
-    import webdataset as wds
-
-    urls = shard_paths(path_or_paths)
-    if not urls:
-        return
-    dataset = wds.WebDataset(urls, shardshuffle=False, nodesplitter=None, workersplitter=None, empty_check=False)
-    for raw in dataset:
+    for raw in tar_samples(shard_paths(path_or_paths)):
         yield {k: v for k, v in raw.items() if k != "__url__" and k != "__local_path__"}
 
 

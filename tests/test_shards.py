@@ -96,6 +96,29 @@ def test_iter_samples_reads_tars_and_folders(tmp_path):
     np.load(io.BytesIO(shards.encode_sample(make_sample())["cam2world.npy"]), allow_pickle=False)
 
 
+def test_shard_files_are_closed_when_read_or_dropped_and_bad_shards_raise(tmp_path):
+    import gc
+    import warnings
+
+    import webdataset as wds
+
+    for name in ("x-000.tar", "x-001.tar"):
+        with wds.TarWriter(str(tmp_path / name)) as writer:
+            writer.write(shards.encode_sample(make_sample(f"{name[:5]}_a")))
+            writer.write(shards.encode_sample(make_sample(f"{name[:5]}_b")))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert len(list(shards.iter_raw_samples(tmp_path))) == 4
+        for raw in shards.iter_raw_samples(tmp_path):  # dropped inside the first shard
+            break
+        del raw
+        gc.collect()
+    assert [str(w.message) for w in caught if issubclass(w.category, ResourceWarning)] == []
+    (tmp_path / "x-002.tar").write_bytes(b"not a tar file" * 100)
+    with pytest.raises(Exception, match="x-002.tar"):
+        list(shards.iter_raw_samples(tmp_path))
+
+
 def test_dense_tracks_apply_instance_motion():
     sample = make_sample()
     decoded = shards.decode_sample(shards.encode_sample(sample))

@@ -158,6 +158,26 @@ def test_corrupt_shards_are_skipped_and_counted(root, tmp_path):
     assert sum(int(b["errors"]) for b in batches) > 0
 
 
+def test_every_shard_file_is_closed_including_mid_shard_and_corrupt_ones(root, tmp_path):
+    import gc
+    import warnings
+
+    folder = tmp_path / "mixed"
+    shutil.copytree(root / "kubric" / "train", folder)
+    good = sorted(folder.glob("kubric-*.tar"))[0].read_bytes()
+    (folder / "truncated.tar").write_bytes(good[: len(good) // 3])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for epochs, batches in ((1, 1), (2, 5)):  # one batch: the epoch ends inside a shard
+            loader = build_loader(shards=folder, batch_size=1, seed=0, batches_per_epoch=batches, **KW)
+            for epoch in range(epochs):
+                loader.set_position(epoch, 0)
+                assert len(list(loader)) == batches
+        del loader
+        gc.collect()
+    assert [str(w.message) for w in caught if issubclass(w.category, ResourceWarning)] == []
+
+
 CLIP_CFG = {"stride_max": 2, "zoom": (1.0, 1.2), "max_tracks": 64, "jitter": {"prob": 1.0, "brightness": 0.3}}
 
 

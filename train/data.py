@@ -113,14 +113,13 @@ class _Failures:
 
 def _raw_stream(urls: list[str], rng: np.random.Generator, buffer: int, failures: _Failures) -> Iterator[dict]:
     """Endless raw samples: shards drawn with replacement, a small seeded shuffle buffer."""
-    from webdataset.tariterators import tarfile_samples
 
     def shard_draws():
         while True:
-            yield {"url": urls[int(rng.integers(len(urls)))]}
+            yield urls[int(rng.integers(len(urls)))]
 
     pool: list[dict] = []
-    for raw in tarfile_samples(shard_draws(), handler=failures):
+    for raw in shard_io.tar_samples(shard_draws(), handler=failures):
         if "__key__" not in raw or len(raw) <= 2:
             failures(ValueError(f"empty sample {raw.get('__key__')!r}"))
             continue
