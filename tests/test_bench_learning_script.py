@@ -1,0 +1,40 @@
+"""The learning-check benchmark runs end to end on a few tiny generated scenes: its curve starts
+at the identity baseline (step 0 is the static prediction exactly), resumes chunk by chunk into the
+tail loss, and its --diagnose and --eval-scenes modes read the newest checkpoint."""
+import json
+import sys
+
+import pytest
+
+from benchmarks import train_learning
+
+
+def _run(monkeypatch, capsys, out, *extra):
+    monkeypatch.setattr(sys, "argv", ["train_learning", "--out", str(out), "--run", "t", "--train-scenes", "2",
+                                      "--val-clips", "2", "--size", "28", "--shard-size", "28",
+                                      "--model", "trunk.embed_dim=32", "trunk.num_heads=2", "motion_encoder.num_heads=2",
+                                      *extra])
+    capsys.readouterr()
+    train_learning.main()
+    return capsys.readouterr().out
+
+
+def test_learning_benchmark_curve_diagnose_and_larger_held_out_set(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "bench"
+    text = _run(monkeypatch, capsys, out, "--total-steps", "3", "--chunk", "2", "--budget-min", "10",
+                "--tail-from", "2", "--tail-loss", "point_error=l2")
+    saved = json.loads((out / "t" / "curve.json").read_text())
+    curve = saved["curve"]
+    assert [c["step"] for c in curve] == [0, 2, 3]
+    assert curve[0]["epe"] == pytest.approx(curve[0]["epe_identity"], rel=1e-6)  # identity-motion init
+    assert all(c["epe_identity"] > 0 and c["train_seconds"] >= 0 for c in curve)
+    assert saved["tail_loss"]["point_error"] == "l2" and saved["loss"].get("point_error", "mse") == "mse"
+    assert "best EPE" in text and "| 3 |" in text
+
+    report = json.loads(_run(monkeypatch, capsys, out, "--diagnose"))
+    assert len(report["per_clip"]) == 2
+    assert sum(r["share_of_bg"] for r in report["background_by_distance"]) == pytest.approx(1.0)
+
+    held_out = json.loads(_run(monkeypatch, capsys, out, "--eval-scenes", "3"))
+    assert held_out["clips"] == 3 and held_out["ratio"] == pytest.approx(held_out["epe"] / held_out["epe_identity"])
+    assert (out / "eval-3" / "shards" / "kubric" / "validation").is_dir()
