@@ -13,7 +13,11 @@ trained with the stage-I losses (dense point, entropy, pseudo-background, twist 
 through the normal trainer, resumed chunk by chunk (so the curve also exercises resume). Unlike
 stage I nothing is frozen: there is no pretrained small trunk. The budget is CPU time of this
 process divided by --threads (wall time on idle cores), so a busy shared machine does not shrink
-it. Writes <out>/<run>/curve.json and prints a Markdown table (RESULTS-train.md §2).
+it. The curve is measured on the first --val-clips (16) held-out scenes after each chunk; the
+verdict is the final model's ratio on --final-scenes (64) held-out scenes, which include those 16
+(no checkpoint is chosen on held-out data, and one large near object no longer carries a fifth of
+the baseline's error). Writes <out>/<run>/curve.json and prints a Markdown table
+(RESULTS-train.md §2).
 """
 from __future__ import annotations
 
@@ -196,6 +200,8 @@ def main() -> None:
     ap.add_argument("--scenes", choices=sorted(SCENES), default="single", help="generated scene set (SCENES)")
     ap.add_argument("--shard-size", type=int, default=56, help="long side of the shards (px)")
     ap.add_argument("--diagnose", action="store_true", help="only analyse the run's newest checkpoint (diagnose())")
+    ap.add_argument("--final-scenes", type=int, default=64,
+                    help="held-out scenes for the verdict on the final model (made under <out>/eval-N; 0: none)")
     ap.add_argument("--eval-scenes", type=int, default=None,
                     help="only evaluate the run's newest checkpoint on this many held-out scenes (made under <out>/eval-N)")
     args = ap.parse_args()
@@ -211,12 +217,15 @@ def main() -> None:
     if args.diagnose:
         print(json.dumps(diagnose(model_cfg, run_dir, root, args.val_clips, args.size), indent=1))
         return
-    if args.eval_scenes:
-        n = args.eval_scenes
+
+    def larger_held_out_set(n: int) -> dict:
         held_out = make_shards(args.out / f"eval-{n}", 0, n, args.shard_size, SCENES[args.scenes])
         m = held_out_epe(model_cfg, run_dir, held_out, n, args.size)
-        print(json.dumps({"held_out_scenes": n, "ratio": m["epe"] / m["epe_identity"],
-                          "ratio_moving": m["epe_fg"] / m["epe_identity_fg"], **m}, indent=1))
+        return {"held_out_scenes": n, "ratio": m["epe"] / m["epe_identity"],
+                "ratio_moving": m["epe_fg"] / m["epe_identity_fg"], **m}
+
+    if args.eval_scenes:
+        print(json.dumps(larger_held_out_set(args.eval_scenes), indent=1))
         return
     curve = [{"step": 0, "train_seconds": 0.0, "wall_seconds": 0.0, "cpu_seconds": 0.0, **held_out_epe(model_cfg, run_dir, root, args.val_clips, args.size)}]
     print(curve[-1], flush=True)
@@ -235,8 +244,9 @@ def main() -> None:
         curve.append({"step": step, "train_seconds": round(spent, 1), "wall_seconds": round(wall, 1),
                       "cpu_seconds": round(cpu, 1), **held_out_epe(model_cfg, run_dir, root, args.val_clips, args.size)})
         print(curve[-1], flush=True)
+    final = larger_held_out_set(args.final_scenes) if args.final_scenes else None
     (run_dir / "curve.json").write_text(json.dumps({"loss": loss, "tail_from": args.tail_from, "tail_loss": tail_loss, "model": model, "stage": stage, "data": data,
-                                                      "curve": curve}, indent=1))
+                                                      "curve": curve, "final": final}, indent=1))
     base = curve[0]["epe_identity"]
     print("\n| step | train s | EPE | identity EPE | ratio | EPE moving px | identity moving | ratio |\n"
           "|---|---|---|---|---|---|---|---|")
@@ -245,8 +255,12 @@ def main() -> None:
               f"{c['epe'] / c['epe_identity']:.2f} | {c['epe_fg']:.4f} | {c['epe_identity_fg']:.4f} | "
               f"{c['epe_fg'] / c['epe_identity_fg']:.2f} |")
     best = min(c["epe"] for c in curve)
-    print(f"\nbest EPE {best:.4f} vs identity {base:.4f}: ratio {best / base:.2f} "
-          f"({'PASS' if best <= 0.5 * base else 'FAIL'}: goal <= 0.5)")
+    print(f"\ncurve ({args.val_clips} held-out clips): best EPE {best:.4f} vs identity {base:.4f}, ratio {best / base:.2f}")
+    if final:
+        # The verdict: the final model (no choice of checkpoint on held-out data) on the larger set.
+        print(f"final model on {final['held_out_scenes']} held-out scenes: EPE {final['epe']:.4f} vs identity "
+              f"{final['epe_identity']:.4f}, ratio {final['ratio']:.2f} (moving pixels {final['ratio_moving']:.2f}): "
+              f"{'PASS' if final['ratio'] <= 0.5 else 'FAIL'} (goal <= 0.5)")
 
 
 if __name__ == "__main__":

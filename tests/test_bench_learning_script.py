@@ -21,7 +21,7 @@ def _run(monkeypatch, capsys, out, *extra):
 
 def test_learning_benchmark_curve_diagnose_and_larger_held_out_set(tmp_path, monkeypatch, capsys):
     out = tmp_path / "bench"
-    text = _run(monkeypatch, capsys, out, "--total-steps", "3", "--chunk", "2", "--budget-min", "10",
+    text = _run(monkeypatch, capsys, out, "--total-steps", "3", "--chunk", "2", "--budget-min", "10", "--final-scenes", "3",
                 "--tail-from", "2", "--tail-loss", "point_error=l2")
     saved = json.loads((out / "t" / "curve.json").read_text())
     curve = saved["curve"]
@@ -29,7 +29,7 @@ def test_learning_benchmark_curve_diagnose_and_larger_held_out_set(tmp_path, mon
     assert curve[0]["epe"] == pytest.approx(curve[0]["epe_identity"], rel=1e-6)  # identity-motion init
     assert all(c["epe_identity"] > 0 and c["train_seconds"] >= 0 for c in curve)
     assert saved["tail_loss"]["point_error"] == "l2" and saved["loss"].get("point_error", "mse") == "mse"
-    assert "best EPE" in text and "| 3 |" in text
+    assert saved["final"]["held_out_scenes"] == 3 and "final model on 3 held-out scenes" in text and "| 3 |" in text
 
     report = json.loads(_run(monkeypatch, capsys, out, "--diagnose"))
     assert len(report["per_clip"]) == 2
@@ -37,4 +37,5 @@ def test_learning_benchmark_curve_diagnose_and_larger_held_out_set(tmp_path, mon
 
     held_out = json.loads(_run(monkeypatch, capsys, out, "--eval-scenes", "3"))
     assert held_out["clips"] == 3 and held_out["ratio"] == pytest.approx(held_out["epe"] / held_out["epe_identity"])
+    assert held_out["ratio"] == pytest.approx(saved["final"]["ratio"])  # the same final model, the same scenes
     assert (out / "eval-3" / "shards" / "kubric" / "validation").is_dir()
