@@ -12,6 +12,12 @@ from torch.utils.checkpoint import checkpoint
 
 from . import se3
 
+# Recompute the chunks in the backward pass only from this many pixel-frames (B*S*H*W) on: each
+# keeps about ten 3-vectors (120 bytes) of intermediates for autograd, so 2**21 of them ~250 MB. A training clip of 24
+# frames at 294x518 (3.7 M) is recomputed; small clips keep the intermediates and skip the second
+# forward pass (about 12 % of a CPU step of the learning benchmark's small model).
+RECOMPUTE_MIN_PIXEL_FRAMES = 2 ** 21
+
 
 def blend_twists(weights: torch.Tensor, twists: torch.Tensor) -> torch.Tensor:
     """weights (B, H, W, N), twists (B, S, N, 6) -> dense twists (B, S, H, W, 6)."""
@@ -24,19 +30,22 @@ def recenter_subtract(twists: torch.Tensor) -> torch.Tensor:
 
 
 def tracks(weights: torch.Tensor, twists: torch.Tensor, points0: torch.Tensor,
-           frames_per_chunk: int = 4, recenter_compose: bool = False) -> torch.Tensor:
+           frames_per_chunk: int = 4, recenter_compose: bool = False,
+           recompute: bool | None = None) -> torch.Tensor:
     """Frame-0 points (B, H, W, 3) carried to every frame -> (B, S, H, W, 3).
 
     ``recenter_compose`` applies ``T_t(u) T_0(u)^-1`` per pixel (exact group re-centring: frame 0
-    maps to itself) instead of ``T_t(u)``."""
+    maps to itself) instead of ``T_t(u)``. ``recompute`` (under autograd): recompute each chunk in
+    the backward pass instead of keeping its intermediates; None decides by size
+    (``RECOMPUTE_MIN_PIXEL_FRAMES``). Either way the values and gradients are the same."""
     b, s = twists.shape[:2]
     src = points0
     if recenter_compose:
         # T_0^-1 p = Exp(-Xi_0) p: the inverse of an exponential is the exponential of -xi.
         src = se3.transform_points(-blend_twists(weights, twists[:, :1])[:, 0], points0)
-    # With autograd, each chunk is recomputed in the backward pass instead of keeping its
-    # per-pixel intermediates (about ten 3-vectors per pixel and frame) alive.
-    recompute = torch.is_grad_enabled() and any(t.requires_grad for t in (weights, twists, src))
+    if recompute is None:
+        recompute = b * s * points0.shape[1:-1].numel() >= RECOMPUTE_MIN_PIXEL_FRAMES
+    recompute = recompute and torch.is_grad_enabled() and any(t.requires_grad for t in (weights, twists, src))
     out = points0.new_empty(b, s, *points0.shape[1:])
     for start in range(0, s, frames_per_chunk):
         chunk = twists[:, start:start + frames_per_chunk]

@@ -153,6 +153,33 @@ def test_points_on_one_base_move_rigidly():
             assert torch.allclose(d, d[:1].expand_as(d), atol=1e-4)  # distances kept over time
 
 
+def test_dense_tracks_recompute_gives_the_same_values_and_gradients(monkeypatch):
+    g = torch.Generator().manual_seed(5)
+    weights = torch.rand(1, 6, 7, 3, generator=g).softmax(-1)
+    twists, p0 = torch.randn(1, 5, 3, 6, generator=g), torch.randn(1, 6, 7, 3, generator=g)
+    calls = []
+    real = dense_motion.checkpoint
+    monkeypatch.setattr(dense_motion, "checkpoint", lambda *a, **k: calls.append(1) or real(*a, **k))
+    results = []
+    for recompute in (True, False, None):
+        w, t = weights.clone().requires_grad_(), twists.clone().requires_grad_()
+        out = dense_motion.tracks(w, t, p0, frames_per_chunk=2, recompute=recompute, recenter_compose=True)
+        out.square().sum().backward()
+        results.append((out.detach(), w.grad, t.grad))
+    assert len(calls) == 3  # three chunks, recomputed only when asked: a small clip keeps its intermediates
+    for other in results[1:]:
+        for a, b in zip(results[0], other):
+            assert torch.equal(a, b)
+    monkeypatch.setattr(dense_motion, "RECOMPUTE_MIN_PIXEL_FRAMES", 5 * 6 * 7)
+    calls.clear()
+    dense_motion.tracks(weights.requires_grad_(), twists, p0, frames_per_chunk=2)
+    assert len(calls) == 3  # large clips (by the threshold) are recomputed by default
+    with torch.no_grad():
+        calls.clear()
+        dense_motion.tracks(weights, twists, p0, recompute=True)
+        assert not calls  # nothing to recompute without autograd
+
+
 def test_activation_checkpointing_same_gradients(images):
     grads = []
     for ckpt in (False, True):

@@ -41,7 +41,10 @@ def build_optimizer(model: nn.Module, lr: float, weight_decay: float, betas=(0.9
     if not decay and not no_decay:
         raise ValueError("no trainable parameters: every module is frozen")
     groups = [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
-    return torch.optim.AdamW([g for g in groups if g["params"]], lr=lr, betas=tuple(betas), eps=eps)
+    # foreach: one batched update per group rather than a loop over tensors, also on CPU (torch
+    # picks it by default only on CUDA); about 8 ms of a 180 ms small-model CPU step.
+    return torch.optim.AdamW([g for g in groups if g["params"]], lr=lr, betas=tuple(betas), eps=eps,
+                             foreach=True)
 
 
 def learning_rate(step: int, steps_per_epoch: int, epochs: float, lr_max: float, lr_min: float,
