@@ -85,11 +85,28 @@ SCENES = {
 }
 
 
+# Stage settings counted in epochs: given here as fractions of the whole schedule.
+_EPOCH_VALUED = ("warmup_epochs", "loss_ramp.epochs")
+
+
 def config(root: Path, run_dir: Path, max_steps: int, total_steps: int, threads: int, size: int,
            batch: int = 2, loss: dict | None = None, model: dict | None = None, stage: dict | None = None,
-           data: dict | None = None) -> dict:
+           data: dict | None = None, epoch_steps: int | None = None) -> dict:
+    """The stage-I config of a `total_steps` schedule stopped at `max_steps`, in epochs of
+    `epoch_steps` steps (default: one epoch). Epoch-valued stage settings are fractions of the
+    schedule and are rescaled, so the lr and loss-ramp schedules do not depend on `epoch_steps`.
+    A resume at an epoch boundary replays no batches (mid-epoch, the loader re-reads the epoch's
+    windows so far: about 4 ms per clip at 56 px)."""
     from hydra import compose, initialize_config_dir
 
+    epoch_steps = epoch_steps or total_steps
+    if total_steps % epoch_steps:
+        raise ValueError(f"total_steps {total_steps} is not a multiple of epoch_steps {epoch_steps}")
+    epochs = total_steps // epoch_steps
+    stage = dict(STAGE if stage is None else stage)
+    for key in _EPOCH_VALUED:
+        if key in stage:
+            stage[key] = float(stage[key]) * epochs
     conf = str(Path(__file__).resolve().parent.parent / "conf")
     with initialize_config_dir(config_dir=conf, version_base="1.3"):
         cfg = compose("train", overrides=[
@@ -98,9 +115,9 @@ def config(root: Path, run_dir: Path, max_steps: int, total_steps: int, threads:
             f"data.batch_size={batch}",
             f"trainer.max_steps={max_steps}", f"trainer.threads={threads}", "trainer.log_every=50",
             "trainer.checkpoint_every=100000", "validation.enabled=false",
-            f"++curriculum.overrides.I.episodes_per_epoch={total_steps * batch}", "++curriculum.overrides.I.epochs=1",
+            f"++curriculum.overrides.I.episodes_per_epoch={epoch_steps * batch}", f"++curriculum.overrides.I.epochs={epochs}",
             "++curriculum.overrides.I.freeze=[]",
-            *[f"++curriculum.overrides.I.{k}={v}" for k, v in (STAGE if stage is None else stage).items()],
+            *[f"++curriculum.overrides.I.{k}={v}" for k, v in stage.items()],
             *[f"++model.{k}={v}" for k, v in (MODEL if model is None else model).items()],
             *[f"++data.{k}={v}" for k, v in (DATA if data is None else data).items()],
             *[f"++curriculum.overrides.I.loss.{k}={v}" for k, v in (loss or LOSS).items()]])
@@ -187,6 +204,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)  # at 56 px a second thread does not speed a step up (0.5-0.6 s either way)
     ap.add_argument("--chunk", type=int, default=500)
     ap.add_argument("--total-steps", type=int, default=6000)  # schedule length (cosine end)
+    ap.add_argument("--epoch-steps", type=int, default=None,
+                    help="steps per data epoch (default: --chunk if it divides --total-steps, so each chunk "
+                         "resumes at an epoch start without replaying the stream; else one epoch)")
     ap.add_argument("--val-clips", type=int, default=16)
     ap.add_argument("--train-scenes", type=int, default=256)
     ap.add_argument("--loss", nargs="*", default=[], help="stage-I loss weight overrides, e.g. entropy=0")
@@ -227,6 +247,7 @@ def main() -> None:
     if args.eval_scenes:
         print(json.dumps(larger_held_out_set(args.eval_scenes), indent=1))
         return
+    epoch_steps = args.epoch_steps or (args.chunk if args.total_steps % args.chunk == 0 else args.total_steps)
     curve = [{"step": 0, "train_seconds": 0.0, "wall_seconds": 0.0, "cpu_seconds": 0.0, **held_out_epe(model_cfg, run_dir, root, args.val_clips, args.size)}]
     print(curve[-1], flush=True)
     # The budget is this process's CPU time divided by --threads (the wall time on otherwise idle
@@ -237,7 +258,8 @@ def main() -> None:
         step = min(step + args.chunk, args.total_steps)
         t0, c0 = time.time(), time.process_time()
         main_plain(config(root, run_dir, step, args.total_steps, args.threads, args.size,
-                          loss=tail_loss if in_tail else loss, model=model, stage=stage, data=data))
+                          loss=tail_loss if in_tail else loss, model=model, stage=stage, data=data,
+                          epoch_steps=epoch_steps))
         wall += time.time() - t0
         cpu += time.process_time() - c0
         spent = cpu / args.threads
@@ -245,7 +267,7 @@ def main() -> None:
                       "cpu_seconds": round(cpu, 1), **held_out_epe(model_cfg, run_dir, root, args.val_clips, args.size)})
         print(curve[-1], flush=True)
     final = larger_held_out_set(args.final_scenes) if args.final_scenes else None
-    (run_dir / "curve.json").write_text(json.dumps({"loss": loss, "tail_from": args.tail_from, "tail_loss": tail_loss, "model": model, "stage": stage, "data": data,
+    (run_dir / "curve.json").write_text(json.dumps({"epoch_steps": epoch_steps, "loss": loss, "tail_from": args.tail_from, "tail_loss": tail_loss, "model": model, "stage": stage, "data": data,
                                                       "curve": curve, "final": final}, indent=1))
     base = curve[0]["epe_identity"]
     print("\n| step | train s | EPE | identity EPE | ratio | EPE moving px | identity moving | ratio |\n"

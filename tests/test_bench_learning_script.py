@@ -39,3 +39,24 @@ def test_learning_benchmark_curve_diagnose_and_larger_held_out_set(tmp_path, mon
     assert held_out["clips"] == 3 and held_out["ratio"] == pytest.approx(held_out["epe"] / held_out["epe_identity"])
     assert held_out["ratio"] == pytest.approx(saved["final"]["ratio"])  # the same final model, the same scenes
     assert (out / "eval-3" / "shards" / "kubric" / "validation").is_dir()
+
+
+def test_epochs_of_one_chunk_keep_the_lr_and_loss_ramp_schedules(tmp_path):
+    """Chunks that are whole epochs resume without replaying the data stream; the epoch-valued
+    stage settings are fractions of the schedule, so the lr and the loss ramp stay the same."""
+    from train import objective, optim
+
+    def schedule(epoch_steps):
+        st = train_learning.config(tmp_path, tmp_path / "run", 8, 400, 1, 28, epoch_steps=epoch_steps)["stages"][0]
+        spe = st["episodes_per_epoch"] // 2
+        assert spe == (epoch_steps or 400) and st["epochs"] * spe == 400
+        return [(optim.learning_rate(k, spe, st["epochs"], st["lr_max"], st["lr_min"], st["warmup_epochs"]),
+                 objective.ramped(st["loss"], st.get("loss_ramp"), k / spe)) for k in range(400)]
+
+    one_epoch, chunked = schedule(None), schedule(100)
+    for (lr_a, w_a), (lr_b, w_b) in zip(one_epoch, chunked):
+        assert lr_a == pytest.approx(lr_b, rel=1e-9, abs=1e-15)
+        assert w_a.keys() == w_b.keys() and all(w_a[k] == pytest.approx(w_b[k], rel=1e-9) for k in w_a)
+    assert one_epoch[0][0] < one_epoch[5][0] and one_epoch[0][1]["entropy"] < one_epoch[-1][1]["entropy"]  # warm-up, ramp
+    with pytest.raises(ValueError, match="not a multiple"):
+        train_learning.config(tmp_path, tmp_path / "run", 8, 400, 1, 28, epoch_steps=160)
