@@ -56,7 +56,9 @@ def test_epochs_of_one_chunk_keep_the_lr_and_loss_ramp_schedules(tmp_path):
     one_epoch, chunked = schedule(None), schedule(100)
     for (lr_a, w_a), (lr_b, w_b) in zip(one_epoch, chunked):
         assert lr_a == pytest.approx(lr_b, rel=1e-9, abs=1e-15)
-        assert w_a.keys() == w_b.keys() and all(w_a[k] == pytest.approx(w_b[k], rel=1e-9) for k in w_a)
+        assert w_a.keys() == w_b.keys()
+        for k in w_a:  # weights, and settings such as point_error
+            assert w_a[k] == (pytest.approx(w_b[k], rel=1e-9) if isinstance(w_b[k], float) else w_b[k])
     assert one_epoch[0][0] < one_epoch[5][0] and one_epoch[0][1]["entropy"] < one_epoch[-1][1]["entropy"]  # warm-up, ramp
     with pytest.raises(ValueError, match="not a multiple"):
         train_learning.config(tmp_path, tmp_path / "run", 8, 400, 1, 28, epoch_steps=160)
