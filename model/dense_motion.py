@@ -13,9 +13,9 @@ from torch.utils.checkpoint import checkpoint
 from . import se3
 
 # Recompute the chunks in the backward pass only from this many pixel-frames (B*S*H*W) on: each
-# keeps about ten 3-vectors (120 bytes) of intermediates for autograd, so 2**21 of them ~250 MB. A training clip of 24
-# frames at 294x518 (3.7 M) is recomputed; small clips keep the intermediates and skip the second
-# forward pass (about 12 % of a CPU step of the learning benchmark's small model).
+# keeps about ten 3-vectors (120 bytes) for autograd, so 2**21 of them hold ~250 MB. A training
+# clip of 24 frames at 294x518 (3.7 M) is recomputed; small clips skip the second forward pass
+# (with AdamW's foreach update, 178 -> 170 ms per learning-benchmark step, RESULTS-train.md §2).
 RECOMPUTE_MIN_PIXEL_FRAMES = 2 ** 21
 
 

@@ -42,7 +42,7 @@ def build_optimizer(model: nn.Module, lr: float, weight_decay: float, betas=(0.9
         raise ValueError("no trainable parameters: every module is frozen")
     groups = [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
     # foreach: one batched update per group rather than a loop over tensors, also on CPU (torch
-    # picks it by default only on CUDA); about 8 ms of a 180 ms small-model CPU step.
+    # picks it by default only on CUDA); the values are the same.
     return torch.optim.AdamW([g for g in groups if g["params"]], lr=lr, betas=tuple(betas), eps=eps,
                              foreach=True)
 
