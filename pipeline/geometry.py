@@ -354,3 +354,36 @@ def pose_disagreement(world_to_camera: np.ndarray, cam2world: np.ndarray) -> tup
     (rotation angle in degrees, translation distance in scene units)."""
     delta = world_to_camera @ cam2world  # identity when they agree
     return rotation_angle_deg(delta[:3, :3]), float(np.linalg.norm(delta[:3, 3]))
+
+
+# --------------------------------------------------------------------------- poses between samples
+
+
+def interpolate_poses(times: np.ndarray, poses: np.ndarray, query: np.ndarray,
+                      max_gap: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid poses (N,4,4) sampled at increasing `times`, evaluated at `query` times: rotation by
+    slerp (scipy's Slerp), translation linearly. Returns ((Q,4,4) poses, (Q,) valid): a query
+    outside [times[0], times[-1]] is never extrapolated, and one between two samples more than
+    `max_gap` apart is not bridged; both are invalid (their pose is the identity)."""
+    from scipy.spatial.transform import Slerp
+
+    times, query = np.asarray(times, np.float64), np.asarray(query, np.float64)
+    poses = np.asarray(poses, np.float64)
+    out = np.tile(np.eye(4), (query.shape[0], 1, 1))
+    valid = (query >= times[0]) & (query <= times[-1])
+    if times.shape[0] < 2:
+        valid &= query == times[0]
+        out[valid] = poses[0]
+        return out, valid
+    if np.any(np.diff(times) <= 0):
+        raise ValueError("pose times must increase strictly")
+    right = np.clip(np.searchsorted(times, query, side="left"), 1, times.shape[0] - 1)
+    if max_gap is not None:
+        valid &= (times[right] - times[right - 1] <= max_gap) | np.isclose(query, times[right]) \
+            | np.isclose(query, times[right - 1])
+    if valid.any():
+        q = query[valid]
+        out[valid, :3, :3] = Slerp(times, Rotation.from_matrix(poses[:, :3, :3]))(q).as_matrix()
+        for axis in range(3):
+            out[valid, axis, 3] = np.interp(q, times, poses[:, axis, 3])
+    return out, valid

@@ -151,7 +151,12 @@ def run_group(cfg: dict, group: Group, out_dir: str) -> dict:
         entry = {"split": ref.split, "scene": ref.scene_id, "location": ref.location}
         start = time.perf_counter()
         try:
-            encoded = [encode_sample(sample, cfg["shard"]["jpeg_quality"]) for sample in source.convert(ref)]
+            encoded, report = [], None
+            for sample in source.convert(ref):
+                encoded.append(encode_sample(sample, cfg["shard"]["jpeg_quality"]))
+                report = report or sample.meta.get("report")  # a reader's per-scene counts
+            if report:
+                entry["report"] = report
             if not encoded:
                 raise SceneFiltered("the scene produced no samples")
             shards = sorted({writer.write(e) for e in encoded})

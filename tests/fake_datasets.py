@@ -590,7 +590,7 @@ def write_arkitscenes_raw(root: Path, split: str, video: str, sc: RigidScene, sk
             f"{rgb.shape[2]} {rgb.shape[1]} {k[0, 0]} {k[1, 1]} {k[0, 2]} {k[1, 2]}\n")
         pose = c2w[t] if traj_c2w else geo.invert_se3(c2w[t])
         rv = geo.Rotation.from_matrix(pose[:3, :3]).as_rotvec()
-        lines.append(" ".join(f"{v:.9f}" for v in [100 + 0.1 * t + 0.004, *rv, *pose[:3, 3]]))
+        lines.append(" ".join(f"{v:.9f}" for v in [100 + 0.1 * t, *rv, *pose[:3, 3]]))  # a pose per frame
     (vdir / "lowres_wide.traj").write_text("\n".join(lines) + "\n")
     meta = root / "metadata.csv"
     rows = meta.read_text().splitlines() if meta.exists() else ["video_id,visit_id,sky_direction"]
@@ -692,3 +692,121 @@ def write_waymo_preprocessed(seq_dir: Path, sc: RigidScene, cam: int = 1, waymo_
         np.savez(seq_dir / f"{stem}.npz", intrinsics=sc.K.astype(np.float32), cam2world=pose.astype(np.float32),
                  distortion=np.zeros(5, np.float32))
     return seq_dir
+
+
+# --------------------------------------------------------------------------- z-up rooms, cameras as functions of time
+
+ROOM = ((-4.0, 4.0), (-3.0, 5.0), (0.0, 3.0))  # box x, y, z bounds; z up (ARKitScenes, Waymo worlds)
+# Upright OpenCV camera looking along world +x, level: x = (0,-1,0), y = down = (0,0,-1), z = (1,0,0).
+LEVEL_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+# The portrait-held sensor of an upright view with the sky on the sensor image's left
+# (arkit_raw_from_upright): raw x = upright y, raw y = upright -x.
+UPRIGHT_TO_RAW = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass
+class MovingCamera:
+    """c2w(t) = [exp(t w) R0 | c0 + v t]: a constant angular velocity about a fixed world axis and
+    a constant velocity, so the truth at any instant is known in closed form."""
+
+    R0: np.ndarray
+    c0: np.ndarray
+    omega_deg_s: np.ndarray  # world rotation vector rate, deg/s
+    velocity: np.ndarray  # m/s
+
+    def c2w(self, t) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t, np.float64))
+        rot = geo.Rotation.from_rotvec(np.radians(self.omega_deg_s)[None] * t[:, None]).as_matrix() @ self.R0
+        return geo.se3(rot, self.c0[None] + self.velocity[None] * t[:, None])
+
+
+def room_camera(pan_deg_s: float = 8.0, tilt_deg: float = -12.0, speed: float = 0.3, raw: bool = True) -> MovingCamera:
+    """A handheld-like pan in ROOM: level camera tilted down, panning about a slightly tilted world
+    axis and walking; `raw=True` gives the sensor camera (portrait, sky on the image's left)."""
+    r0 = LEVEL_CAMERA @ geo.Rotation.from_euler("x", tilt_deg, degrees=True).as_matrix()
+    if raw:
+        r0 = r0 @ UPRIGHT_TO_RAW
+    axis = np.array([0.1, 0.05, 1.0]) / np.linalg.norm([0.1, 0.05, 1.0])
+    return MovingCamera(r0, np.array([-1.5, 0.5, 1.4]), pan_deg_s * axis, np.array([speed, 0.15, 0.02]))
+
+
+def render_room(K: np.ndarray, hw: tuple[int, int], c2w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(planar depth (T,H,W), rgb (T,H,W,3)) of the inside of ROOM seen by cameras c2w (T,4,4)."""
+    h, w = hw
+    rays = geo.camera_rays(K, h, w)  # unit camera z: the hit's parameter is its planar depth
+    depth = np.zeros((c2w.shape[0], h, w))
+    rgb = np.zeros((c2w.shape[0], h, w, 3), np.uint8)
+    for t, pose in enumerate(c2w):
+        d = rays @ pose[:3, :3].T
+        o = pose[:3, 3]
+        best = np.full((h, w), np.inf)
+        for axis, (lo, hi) in enumerate(ROOM):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                for bound in (lo, hi):
+                    z = (bound - o[axis]) / d[..., axis]
+                    best = np.where((z > 1e-6) & (z < best), z, best)
+        depth[t] = best
+        p = o + best[..., None] * d
+        rgb[t] = (127 + 100 * np.sin(np.stack([3.1 * p[..., 0] + 2.3 * p[..., 2], 2.7 * p[..., 1] - 1.9 * p[..., 2],
+                                               2.2 * (p[..., 0] + p[..., 1])], -1))).astype(np.uint8)
+    return depth.astype(np.float32), rgb
+
+
+@dataclass
+class ArkitVideo:
+    """What write_arkitscenes_video wrote: the raw sensor camera and the files' timestamps."""
+
+    camera: MovingCamera  # raw sensor camera at time ts - t0
+    t0: float
+    K: np.ndarray  # raw sensor intrinsics
+    hw: tuple[int, int]  # raw sensor (H, W)
+    frame_ts: np.ndarray  # the timestamps in the file names (ms resolution)
+    pose_ts: np.ndarray
+    folder: Path
+
+    def truth(self, ts) -> np.ndarray:
+        return self.camera.c2w(np.asarray(ts) - self.t0)
+
+
+def write_arkitscenes_video(root: Path, split: str, video: str, fps: float = 60.0, pose_hz: float = 10.0,
+                            duration_s: float = 1.0, t0: float = 6050.1, pose_offset_s: float = 0.0023,
+                            camera: MovingCamera | None = None, raw_hw=(112, 84), sky_meta: str | None = "Left",
+                            no_depth=(), pincam_off_ms: dict | None = None, no_pincam=(),
+                            traj_c2w: bool = False) -> ArkitVideo:
+    """A raw ARKitScenes video as Apple ships it: `lowres_wide/<video>_<ts>.png` at `fps` with ms timestamps,
+    `lowres_depth` twins (uint16 mm), `.pincam` per frame, `lowres_wide.traj` at `pose_hz` (world-to-camera,
+    axis-angle, z-up world) starting `pose_offset_s` after the first frame, and a metadata.csv row (`sky_meta`,
+    None: no row). Planted gaps: frame indices in `no_depth` lack depth, in `no_pincam` lack a .pincam, and
+    `pincam_off_ms` {index: +-1} names a .pincam 1 ms off its frame."""
+    camera = camera or room_camera()
+    h, w = raw_hw
+    K = np.array([[0.75 * w * 1.05, 0, w / 2 - 0.5 + 1.3], [0, 0.75 * w * 1.04, h / 2 - 0.5 - 0.8], [0, 0, 1.0]])
+    frame_ts = np.round(t0 + np.arange(int(round(duration_s * fps))) / fps, 3)
+    pose_ts = t0 + pose_offset_s + np.arange(int(duration_s * pose_hz) + 1) / pose_hz
+    pose_ts = pose_ts[pose_ts <= frame_ts[-1] + 1e-9]
+    vdir = root / split / video
+    for sub in ("lowres_wide", "lowres_depth", "lowres_wide_intrinsics"):
+        (vdir / sub).mkdir(parents=True, exist_ok=True)
+    depth, rgb = render_room(K, (h, w), camera.c2w(frame_ts - t0))
+    off = pincam_off_ms or {}
+    for i, ts in enumerate(frame_ts):
+        name = f"{video}_{ts:.3f}"
+        write_image(vdir / "lowres_wide" / f"{name}.png", rgb[i])
+        if i not in no_depth:
+            write_image(vdir / "lowres_depth" / f"{name}.png", _mm_png(depth[i]))
+        if i not in no_pincam:
+            stem = f"{video}_{ts + off.get(i, 0) / 1000:.3f}"
+            (vdir / "lowres_wide_intrinsics" / f"{stem}.pincam").write_text(
+                f"{w} {h} {K[0, 0]} {K[1, 1]} {K[0, 2]} {K[1, 2]}\n")
+    lines = []
+    for ts, c2w in zip(pose_ts, camera.c2w(pose_ts - t0)):
+        pose = c2w if traj_c2w else geo.invert_se3(c2w)
+        rv = geo.Rotation.from_matrix(pose[:3, :3]).as_rotvec()
+        lines.append(" ".join([f"{ts:.6f}"] + [f"{v:.9f}" for v in [*rv, *pose[:3, 3]]]))
+    (vdir / "lowres_wide.traj").write_text("\n".join(lines) + "\n")
+    meta = root / "metadata.csv"
+    rows = meta.read_text().splitlines() if meta.exists() else ["video_id,visit_id,sky_direction"]
+    if sky_meta is not None:
+        rows.append(f"{video},1,{sky_meta}")
+    meta.write_text("\n".join(rows) + "\n")
+    return ArkitVideo(camera, t0, K, (h, w), frame_ts, pose_ts, vdir)

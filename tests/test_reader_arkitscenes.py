@@ -8,7 +8,8 @@ import pytest
 from pipeline import geometry as geo
 from pipeline import shards
 from pipeline.job import run_job
-from pipeline.static_windows import reprojection_agreement, rotate_image, rotate_upright
+from pipeline.sources.arkitscenes import ARKitScenesSource, sky_from_poses
+from pipeline.static_windows import StaticOptions, reprojection_agreement, rotate_image, rotate_upright
 
 from . import fake_datasets as fd
 from .conftest import job_config
@@ -19,7 +20,9 @@ N = 5
 
 def run(root, out, **dataset):
     cfg = job_config(root, out)
-    cfg["dataset"] = {"name": "arkitscenes", "root": str(root), "layout": "raw",
+    # make_rigid_scene's world is not z-up, so these scenes take their turn from metadata.csv;
+    # the z-up videos below derive it from the poses.
+    cfg["dataset"] = {"name": "arkitscenes", "root": str(root), "layout": "raw", "sky_from": "metadata",
                       "window": {"window_length": N, "min_window_frames": 2}, **dataset}
     result = run_job(cfg, None)
     rep = {s["scene"]: s for s in json.loads((Path(out) / "arkitscenes" / "report.json").read_text())["scenes"]}
@@ -90,3 +93,102 @@ def test_bad_and_flipped_input_fails_per_scene(upright, tmp_path):
     assert "pose direction" in rep["c2wtraj"]["reason"]
     assert "expected 'width height fx fy cx cy'" in rep["badpincam"]["reason"]
     assert "sky_direction None" in rep["nosky"]["reason"]
+
+
+# --------------------------------------------------------------------------- raw videos as released: 60 fps, 10 Hz poses
+
+
+def read_video(root, **options):
+    src = ARKitScenesSource(root, StaticOptions(), **options)
+    (ref,) = src.list_scenes()
+    return src.read_scene(ref)
+
+
+def camera_errors(scene, video, turns=1):
+    """Per kept frame: (rotation error deg, centre error m) against the analytic camera at the frame's timestamp."""
+    ts = np.asarray(scene.frame_ids)
+    _, truth, _ = rotate_upright(np.repeat(video.K[None], len(ts), 0), video.truth(ts), video.hw, turns)
+    rot = np.array([geo.rotation_angle_deg(a[:3, :3].T @ b[:3, :3]) for a, b in zip(scene.cam2world, truth)])
+    return rot, np.linalg.norm(scene.cam2world[:, :3, 3] - truth[:, :3, 3], axis=1)
+
+
+def test_60fps_frames_between_10hz_poses_get_the_camera_of_their_instant(tmp_path):
+    video = fd.write_arkitscenes_video(tmp_path, "Training", "47331", fps=60, pose_hz=10, duration_s=1.0)
+    scene = read_video(tmp_path)
+    rep = scene.extra_meta["report"]
+    # Poses start 2.3 ms after the first frame and end at t0 + 0.9023: frame 0 and the last five are
+    # outside the trajectory and are dropped, never extrapolated; every other frame is interpolated.
+    assert rep["frames"] == 60 and rep["kept"] == 54 and rep["interpolated"] == 54
+    assert rep["dropped_without_pose"] == 6 and scene.frame_ids[0] == video.frame_ts[1]
+    assert scene.frame_ids[-1] == video.frame_ts[54]
+    rot, centre = camera_errors(scene, video)
+    assert rot.max() < 0.01 and centre.max() < 1e-4
+    # The nearest pose within 3 frame periods (the old 0.05 s) carries the stale camera this replaces.
+    stale = read_video(tmp_path, pose_sync="nearest", pose_tolerance_frames=3.0)
+    rot_stale, _ = camera_errors(stale, video)
+    assert stale.extra_meta["report"]["kept"] == 58 and rot_stale.max() > 0.3
+    # Nearest within half a frame period: only the frames next to a pose, 2.3 ms (0.02 deg) off.
+    near = read_video(tmp_path, pose_sync="nearest")
+    assert near.extra_meta["report"]["nearest_pose"] == 10 and near.extra_meta["report"]["dropped_without_pose"] == 50
+    rot_near, _ = camera_errors(near, video)
+    assert rot_near.max() < 0.025
+
+
+def test_10hz_video_and_a_trajectory_gap_are_not_bridged(tmp_path):
+    video = fd.write_arkitscenes_video(tmp_path, "Training", "10hz", fps=10, pose_hz=10, duration_s=2.0,
+                                       pose_offset_s=-0.0004)
+    scene = read_video(tmp_path)
+    rot, _ = camera_errors(scene, video)
+    # The last frame is 0.4 ms after the last pose: dropped, not extrapolated.
+    assert scene.extra_meta["report"]["kept"] == 19 and rot.max() < 0.01
+    traj = video.folder / "lowres_wide.traj"
+    lines = traj.read_text().splitlines()
+    traj.write_text("\n".join(lines[:5] + lines[12:]) + "\n")  # tracking lost for 0.7 s
+    gap = read_video(tmp_path)
+    assert gap.extra_meta["report"]["dropped_without_pose"] == 7 + 1  # frames 5..11, inside the gap; the last
+
+
+def test_missing_files_skip_their_frame_and_a_1ms_off_pincam_is_matched(tmp_path):
+    video = fd.write_arkitscenes_video(tmp_path, "Training", "41125", fps=60, duration_s=0.5,
+                                       no_depth=(3, 7), no_pincam=(11,), pincam_off_ms={5: 1, 9: -1})
+    scene = read_video(tmp_path)
+    rep = scene.extra_meta["report"]
+    assert rep["missing_depth"] == 2 and rep["missing_intrinsics"] == 1 and rep["intrinsics_1ms_off"] == 2
+    kept = set(scene.frame_ids)
+    assert {video.frame_ts[i] for i in (3, 7, 11)}.isdisjoint(kept) and {video.frame_ts[i] for i in (5, 9)} <= kept
+    assert rep["kept"] == len(kept) == rep["frames"] - rep["dropped_without_pose"] - 3
+
+
+def test_sky_direction_comes_from_the_poses_and_disagreement_is_recorded(tmp_path):
+    cam = fd.room_camera()
+    up = fd.MovingCamera(cam.R0 @ fd.UPRIGHT_TO_RAW.T, cam.c0, cam.omega_deg_s, cam.velocity)  # sensor held upright
+    turn = lambda q: fd.MovingCamera(up.R0 @ np.linalg.matrix_power(fd.UPRIGHT_TO_RAW.T, q), up.c0,  # noqa: E731
+                                     up.omega_deg_s, up.velocity)
+    # A sensor image turned q x 90 deg counter-clockwise from upright has its sky on the left for q=1, ...
+    for q, sky in enumerate(["Up", "Right", "Down", "Left"]):
+        assert sky_from_poses(turn(q).c2w(np.linspace(0, 1, 5))) == sky
+    fd.write_arkitscenes_video(tmp_path / "a", "Training", "wrongsky", duration_s=0.5, sky_meta="Up")
+    fd.write_arkitscenes_video(tmp_path / "a", "Training", "nosky", duration_s=0.5, sky_meta=None)
+    fd.write_arkitscenes_video(tmp_path / "a", "Training", "down", duration_s=0.5, camera=turn(2), sky_meta="Down")
+    result, rep, got = run(tmp_path / "a", tmp_path / "out", sky_from="poses",
+                           window={"window_length": 4, "frame_stride": 6, "min_window_frames": 2})
+    assert result.failed == 0 and sorted(got) == ["down", "nosky", "wrongsky"]
+    assert rep["wrongsky"]["report"]["sky_disagrees"] and rep["wrongsky"]["report"]["sky_direction"] == "Left"
+    assert rep["nosky"]["report"]["sky_direction_metadata"] is None and not rep["nosky"]["report"]["sky_disagrees"]
+    assert rep["down"]["report"]["sky_direction"] == "Down" and not rep["down"]["report"]["sky_disagrees"]
+    src = ARKitScenesSource(tmp_path / "a", StaticOptions())
+    for ref in src.list_scenes():  # upright after the turn: the camera's y axis points down the z-up world
+        assert (src.read_scene(ref).cam2world[:, :3, 1] @ [0, 0, -1.0] > 0.9).all()
+    _, rep_meta, _ = run(tmp_path / "a", tmp_path / "out2", sky_from="metadata")
+    assert "sky_direction None" in rep_meta["nosky"]["reason"]
+
+
+def test_report_counts_frames_per_video(tmp_path):
+    fd.write_arkitscenes_video(tmp_path, "Training", "v60", fps=60, duration_s=1.0, no_depth=(20,))
+    result, rep, got = run(tmp_path, tmp_path / "out", sky_from="poses",
+                           window={"window_length": 4, "frame_stride": 6, "min_window_frames": 2})
+    assert result.failed == 0
+    assert rep["v60"]["report"] == {**rep["v60"]["report"], "frames": 60, "kept": 53, "interpolated": 53,
+                                    "dropped_without_pose": 6, "missing_depth": 1}
+    for s in got.values():
+        assert s["meta"]["report"]["kept"] == 53

@@ -92,8 +92,14 @@ def _arkitscenes(cfg):
     from .arkitscenes import ARKitScenesSource
 
     ds = cfg["dataset"]
+    if "max_time_offset_s" in ds:  # replaced: a seconds tolerance rejected 60 fps videos or kept stale poses
+        raise ValueError("dataset.max_time_offset_s is gone: use dataset.pose_sync=interpolate|nearest and "
+                         "dataset.pose_tolerance_frames (frame periods, nearest only)")
     return ARKitScenesSource(ds["root"], _static_options(cfg), layout=ds.get("layout", "raw"), splits=ds.get("splits"),
-                             max_time_offset_s=ds.get("max_time_offset_s", 0.05), default_sky=ds.get("default_sky"))
+                             pose_sync=ds.get("pose_sync", "interpolate"),
+                             pose_tolerance_frames=ds.get("pose_tolerance_frames", 0.5),
+                             max_pose_gap_s=ds.get("max_pose_gap_s", 0.5), sky_from=ds.get("sky_from", "poses"),
+                             default_sky=ds.get("default_sky"))
 
 
 def _hypersim(cfg):
