@@ -7,10 +7,19 @@ and hand it to `iter_static_samples`, which adds to windows.py only what it cann
 - **stride ranges**: `window.frame_stride: [lo, hi]` draws each window's frame stride from lo..hi,
   deterministically from the scene id (a rerun writes the same frames); a single int is a fixed
   stride, planned by `windows.plan_windows` itself;
-- **a multi-view check**: frame-0 depth unprojected through the stored cameras must land on the
-  depth of the window's frames 1 and `judge_span` (the last frame's agreement is recorded too); a scene whose frames disagree fails with the reason
-  (a flipped pose direction, camera axes, intrinsics convention or depth unit shows up here instead
-  of as silent garbage);
+- **a multi-view check**: one frame's depth unprojected through the stored cameras must land on
+  the depth of another; a scene whose frames disagree fails with the reason (a flipped pose
+  direction, a transposed rotation, OpenGL or Waymo camera axes, an intrinsics convention or a
+  depth unit shows up here instead of as silent garbage). Pairs are chosen by camera motion, not
+  by index: frames 0.1 s apart barely move on 60 fps video, and a convention error is invisible
+  without baseline or rotation. Per scene, a few anchor frames are each paired with the first
+  later frame whose camera moved `min_baseline` x the anchor's median depth or `min_rotation_deg`;
+  per window, frame 0 is judged against frame 1 and against its first such frame (the last frame's
+  agreement is recorded);
+- **a gravity guard** for readers whose world has a known down (Waymo: z up): a correct OpenCV
+  camera's y axis points down, within `max_gravity_angle_deg`. It does not depend on the view, so it
+  catches axes a depth comparison cannot: a side camera facing building fronts at nearly constant
+  depth sees the same depth whichever way it moves;
 - **dense rigid motion** (VKITTI2 cars): a reader's per-window instance map of frame 0 and per-instance
   motions in its source world are conjugated into the sample world (`meta.world_from_source`,
   which includes the scale), the map is resized through the sample's `PixelMap`, and the motions
@@ -43,7 +52,12 @@ class ConsistencyOptions:
     tolerance: float = 0.03  # |reprojected z - stored z| / stored z that counts as agreement
     min_agreement: float = 0.6  # fraction of overlapping pixels that must agree (occlusions, movers disagree)
     min_overlap: int = 50  # fewer overlapping pixels: the pair is not judged
-    judge_span: int = 4  # frames 0 vs 1 and 0 vs min(S-1, judge_span) are judged; vs S-1 is recorded
+    # A pair is far enough apart once its cameras moved this share of the first frame's median
+    # depth, or turned this much: enough to expose a wrong pose convention, little enough to overlap.
+    min_baseline: float = 0.05
+    min_rotation_deg: float = 5.0
+    scene_anchors: int = 3  # per-scene pairs: anchors spread over the scene, each with its first moved frame
+    max_gravity_angle_deg: float = 30.0  # readers with a known world down: camera y within this of it
 
 
 @dataclass
@@ -134,26 +148,97 @@ def reprojection_agreement(depth: np.ndarray, intrinsics: np.ndarray, cam2world:
     return float((rel <= tolerance).mean()), int(ok.sum())
 
 
+def camera_motion(c2w: np.ndarray, i: int, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(baseline, rotation deg) of cameras j relative to camera i."""
+    base = np.linalg.norm(c2w[j, :3, 3] - c2w[i, :3, 3], axis=-1)
+    rel = np.einsum("ji,njk->nik", c2w[i, :3, :3], c2w[j, :3, :3])
+    cos = (np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0
+    return base, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def moved_partner(c2w: np.ndarray, i: int, depth_i: np.ndarray, opts: ConsistencyOptions,
+                  last: int | None = None) -> tuple[int | None, dict]:
+    """The first frame after i (up to `last`) whose camera moved far enough (see ConsistencyOptions);
+    when none did, the one that moved most (its entry says `moved: False`)."""
+    last = c2w.shape[0] - 1 if last is None else last
+    valid = depth_i[depth_i > 0]
+    if last <= i or valid.size == 0:
+        return None, {}
+    later = np.arange(i + 1, last + 1)
+    base, rot = camera_motion(c2w, i, later)
+    scale = float(np.median(valid))
+    score = np.maximum(base / (opts.min_baseline * scale), rot / opts.min_rotation_deg)
+    far = np.flatnonzero(score >= 1.0)
+    k = int(far[0]) if far.size else int(np.argmax(score))
+    return int(later[k]), {"baseline": float(base[k] / scale), "rotation_deg": float(rot[k]), "moved": bool(far.size)}
+
+
+def _judge(depth, k, c2w, i, j, opts, what: str, names) -> dict:
+    """Frame i's depth against frame j's (arrays of whole windows or just these two frames, with
+    `names` their labels); SceneError when they disagree."""
+    fraction, overlap = reprojection_agreement(depth, k, c2w, i, j, opts.tolerance)
+    judged = overlap >= opts.min_overlap
+    if judged and fraction < opts.min_agreement:
+        raise SceneError(
+            f"{what} {names[0]} vs {names[1]}: only {fraction:.0%} of {overlap} depth points reprojected "
+            f"through the stored cameras agree with the depth within {opts.tolerance:.0%} "
+            f"(< {opts.min_agreement:.0%}): pose direction, camera axes, intrinsics or depth units?")
+    return {"agreement": fraction, "overlap": overlap, "judged": judged}
+
+
 def check_multiview(sample: Sample, opts: ConsistencyOptions) -> dict:
-    """Frame 0 against frames 1 and min(S-1, judge_span) (SceneError when they disagree) and the last (recorded)."""
+    """Frame 0 against frame 1 and its first moved frame (SceneError when they disagree), and the last (recorded)."""
     s = sample.depth.shape[0]
+    if s < 2:
+        return {"tolerance": opts.tolerance, "pairs": {}}
     depth = sample.depth.astype(np.float64)
     k, c2w = sample.intrinsics.astype(np.float64), sample.cam2world.astype(np.float64)
+    partner, motion = moved_partner(c2w, 0, depth[0], opts)
+    src = sample.meta["frame_indices"]
     pairs = {}
-    span = min(s - 1, opts.judge_span)
-    for j in sorted({1, span, s - 1} - {0}):
-        fraction, overlap = reprojection_agreement(depth, k, c2w, 0, j, opts.tolerance)
-        # Over a long window movers and occlusion lower a correct scene's agreement, while a few
-        # frames of baseline are needed to expose an axes error: frames up to judge_span are judged.
-        judged = j <= span and overlap >= opts.min_overlap
-        pairs[str(j)] = {"agreement": fraction, "overlap": overlap, "judged": judged}
-        if judged and fraction < opts.min_agreement:
-            raise SceneError(
-                f"window frame 0 vs {j} (source frames {sample.meta['frame_indices'][0]}, "
-                f"{sample.meta['frame_indices'][j]}): only {fraction:.0%} of {overlap} frame-0 depth points "
-                f"reprojected through the stored cameras agree with the depth within {opts.tolerance:.0%} "
-                f"(< {opts.min_agreement:.0%}): pose direction, camera axes, intrinsics or depth units?")
+    for j in sorted({1, s - 1, partner or 1}):
+        # Over a long window movers and occlusion lower a correct scene's agreement: the last frame is
+        # only recorded, unless it is the first that moved enough.
+        if j in (1, partner):
+            entry = _judge(depth, k, c2w, 0, j, opts, "window frames 0 vs " + str(j) + ", source frames",
+                           (src[0], src[j]))
+        else:
+            fraction, overlap = reprojection_agreement(depth, k, c2w, 0, j, opts.tolerance)
+            entry = {"agreement": fraction, "overlap": overlap, "judged": False}
+        pairs[str(j)] = {**entry, **(motion if j == partner else {})}
     return {"tolerance": opts.tolerance, "pairs": pairs}
+
+
+def check_scene_pairs(scene: TrackScene, opts: ConsistencyOptions) -> list[dict]:
+    """The per-scene multi-view check at source resolution: `scene_anchors` anchors spread over the
+    scene, each against its first later frame that moved enough (SceneError when they disagree)."""
+    t = scene.num_frames
+    anchors = sorted({int(a) for a in np.linspace(0, t - 1, opts.scene_anchors + 1)[:-1]})
+    c2w, k = scene.cam2world.astype(np.float64), scene.intrinsics.astype(np.float64)
+    names = scene.frame_ids or list(range(t))
+    out = []
+    for a in anchors:
+        (depth_a,) = scene.load_depth(np.array([a]))
+        j, motion = moved_partner(c2w, a, depth_a, opts)
+        if j is None:
+            continue
+        pair = np.array([a, j])
+        depth = np.stack([depth_a, scene.load_depth(np.array([j]))[0]]).astype(np.float64)
+        out.append({"frames": [names[a], names[j]], **motion,
+                    **_judge(depth, k[pair], c2w[pair], 0, 1, opts, "scene frames", (names[a], names[j]))})
+    return out
+
+
+def check_gravity(cam2world: np.ndarray, world_down: np.ndarray, max_angle_deg: float) -> dict:
+    """The cameras' y axes against the world's down: SceneError when the median angle is above the limit."""
+    down = np.asarray(world_down, np.float64) / np.linalg.norm(world_down)
+    angle = np.degrees(np.arccos(np.clip(cam2world[:, :3, 1] @ down, -1.0, 1.0)))
+    median = float(np.median(angle))
+    if median > max_angle_deg:
+        raise SceneError(f"camera y axes are {median:.1f} deg from the world's down (median over {len(angle)} "
+                         f"frames; an OpenCV camera's y points down, limit {max_angle_deg:g} deg): camera axes "
+                         "(OpenGL, Waymo x-forward) or pose direction?")
+    return {"median_deg": median, "max_deg": float(angle.max()), "limit_deg": max_angle_deg}
 
 
 @dataclass
@@ -216,9 +301,11 @@ def check_rigid(sample: Sample, opts: ConsistencyOptions) -> dict:
 
 
 def iter_static_samples(scene: TrackScene, opts: StaticOptions,
-                        rigid: Callable[[np.ndarray], RigidMotion | None] | None = None) -> Iterator[Sample]:
+                        rigid: Callable[[np.ndarray], RigidMotion | None] | None = None,
+                        world_down: np.ndarray | None = None) -> Iterator[Sample]:
     """The samples of one depth-and-camera scene (motion "none", or "dense_rigid" where `rigid`
-    gives the window's motion); raises SceneFiltered when the scene has no window."""
+    gives the window's motion); raises SceneFiltered when the scene has no window. `world_down`:
+    the source world's gravity direction, where the dataset defines one (the gravity guard)."""
     if scene.load_tracks is not None:
         raise ValueError("iter_static_samples is for scenes without tracks; use windows.iter_window_samples")
     if scene.intrinsics.shape != (scene.num_frames, 3, 3) or scene.cam2world.shape != (scene.num_frames, 4, 4):
@@ -233,11 +320,16 @@ def iter_static_samples(scene: TrackScene, opts: StaticOptions,
                             f"{opts.stride_range[0] if opts.stride_range else opts.window.frame_stride}")
     summary = {"total": len(plan), "written": len(plan), "filtered": 0, "filtered_windows": [],
                "stride_range": list(opts.stride_range) if opts.stride_range else None}
+    scene_check = {}
+    if opts.consistency.enabled:
+        if world_down is not None:
+            scene_check["gravity"] = check_gravity(scene.cam2world, world_down, opts.consistency.max_gravity_angle_deg)
+        scene_check["pairs"] = check_scene_pairs(scene, opts.consistency)
     for i, (frames, stride) in enumerate(plan):
         sample = build_window_sample(scene, frames, dataclasses.replace(opts.window, frame_stride=stride),
                                      None, None, i)
         if opts.consistency.enabled:
-            sample.meta["multiview_check"] = check_multiview(sample, opts.consistency)
+            sample.meta["multiview_check"] = {**check_multiview(sample, opts.consistency), "scene": scene_check}
         if rigid is not None:
             motion = rigid(frames)
             if motion is not None:

@@ -424,7 +424,9 @@ class RigidScene:
 
 def make_rigid_scene(num_frames: int = 6, hw=(60, 160), seed: int = 0, K: np.ndarray | None = None,
                      with_object: bool = True, yaw_rate_deg: float = 4.0, sky: bool = True,
-                     camera_offset=(0.0, 0.0, 0.0)) -> RigidScene:
+                     camera_offset=(0.0, 0.0, 0.0), world_rotation: np.ndarray | None = None) -> RigidScene:
+    """`world_rotation`: the world's rotation from the local frame (x right, y down, z forward);
+    default an arbitrary one, `LEVEL_CAMERA` gives a z-up world (Waymo)."""
     rng = np.random.default_rng(seed)
     h, w = hw
     if K is None:
@@ -433,7 +435,9 @@ def make_rigid_scene(num_frames: int = 6, hw=(60, 160), seed: int = 0, K: np.nda
     local = np.stack([geo.se3(geo.Rotation.from_euler("y", 1.0 * t, degrees=True).as_matrix(),
                               [0.04 * t, 0.0, 0.15 * t]) for t in range(num_frames)])
     local = local @ geo.se3(np.eye(3), camera_offset)[None]  # a second rig camera (VKITTI2 Camera_1)
-    world_from_local = geo.se3(geo.Rotation.from_euler("zyx", [15, -40, 8], degrees=True).as_matrix(), [2.0, -0.5, 1.0])
+    if world_rotation is None:
+        world_rotation = geo.Rotation.from_euler("zyx", [15, -40, 8], degrees=True).as_matrix()
+    world_from_local = geo.se3(world_rotation, [2.0, -0.5, 1.0])
     c2w = world_from_local[None] @ local
     obj_local = np.stack([geo.se3(geo.Rotation.from_euler("y", 10 + yaw_rate_deg * t, degrees=True).as_matrix(),
                                   [-0.6 + 0.12 * t, 0.5, 4.0]) for t in range(num_frames)])
@@ -730,8 +734,13 @@ def room_camera(pan_deg_s: float = 8.0, tilt_deg: float = -12.0, speed: float = 
     return MovingCamera(r0, np.array([-1.5, 0.5, 1.4]), pan_deg_s * axis, np.array([speed, 0.15, 0.02]))
 
 
-def render_room(K: np.ndarray, hw: tuple[int, int], c2w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(planar depth (T,H,W), rgb (T,H,W,3)) of the inside of ROOM seen by cameras c2w (T,4,4)."""
+STREET = ((-20.0, 150.0), (-8.0, 8.0), (0.0, 15.0))  # a street between building fronts, open to the sky
+
+
+def render_room(K: np.ndarray, hw: tuple[int, int], c2w: np.ndarray, box=ROOM,
+                open_top: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(planar depth (T,H,W), rgb (T,H,W,3)) of the inside of `box` seen by cameras c2w (T,4,4);
+    `open_top`: no ceiling, rays leaving through it see sky (depth 0)."""
     h, w = hw
     rays = geo.camera_rays(K, h, w)  # unit camera z: the hit's parameter is its planar depth
     depth = np.zeros((c2w.shape[0], h, w))
@@ -740,12 +749,16 @@ def render_room(K: np.ndarray, hw: tuple[int, int], c2w: np.ndarray) -> tuple[np
         d = rays @ pose[:3, :3].T
         o = pose[:3, 3]
         best = np.full((h, w), np.inf)
-        for axis, (lo, hi) in enumerate(ROOM):
+        sky = np.zeros((h, w), bool)
+        for axis, (lo, hi) in enumerate(box):
             with np.errstate(divide="ignore", invalid="ignore"):
                 for bound in (lo, hi):
                     z = (bound - o[axis]) / d[..., axis]
-                    best = np.where((z > 1e-6) & (z < best), z, best)
-        depth[t] = best
+                    hit = (z > 1e-6) & (z < best)
+                    best = np.where(hit, z, best)
+                    sky = np.where(hit, open_top and axis == 2 and bound == hi, sky)
+        depth[t] = np.where(sky, 0.0, best)
+        best = np.where(sky, 0.0, best)
         p = o + best[..., None] * d
         rgb[t] = (127 + 100 * np.sin(np.stack([3.1 * p[..., 0] + 2.3 * p[..., 2], 2.7 * p[..., 1] - 1.9 * p[..., 2],
                                                2.2 * (p[..., 0] + p[..., 1])], -1))).astype(np.uint8)

@@ -148,3 +148,17 @@ def test_scale_normalisation_equals_the_brute_force_mean_distance():
         points = z[..., None].astype(np.float64) * geo.camera_rays(kk, h, w) @ pose[:3, :3].T + pose[:3, 3]
         dist.append(np.linalg.norm(points, axis=-1)[z > 0])
     assert geo.normalise_depth_scene(depth, k, c2w) == pytest.approx(np.concatenate(dist).mean(), rel=1e-7)
+
+
+def test_interpolate_poses_slerps_rotation_lerps_centre_and_never_extrapolates():
+    times = np.array([0.0, 0.1, 0.2, 0.9])
+    rot = Rotation.from_euler("z", [[0], [10], [30], [40]], degrees=True).as_matrix()
+    poses = geo.se3(rot, [[0, 0, 0], [1, 0, 0], [1, 2, 0], [0, 0, 0]])
+    got, valid = geo.interpolate_poses(times, poses, np.array([-0.01, 0.025, 0.1, 0.15, 0.2, 0.5, 0.95]),
+                                       max_gap=0.5)
+    np.testing.assert_array_equal(valid, [False, True, True, True, True, False, False])
+    np.testing.assert_allclose(got[1, :3, :3], Rotation.from_euler("z", 2.5, degrees=True).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(got[3, :3, :3], Rotation.from_euler("z", 20, degrees=True).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(got[3, :3, 3], [1, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(got[[2, 4]], poses[[1, 2]], atol=1e-12)
+    np.testing.assert_allclose(got[0], np.eye(4))  # invalid: identity, not the first pose

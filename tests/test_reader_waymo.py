@@ -28,7 +28,7 @@ def run(root, out, **dataset):
 
 @pytest.fixture(scope="module")
 def scene():
-    return fd.make_rigid_scene(N, HW, seed=2)
+    return fd.make_rigid_scene(N, HW, seed=2, world_rotation=fd.LEVEL_CAMERA)  # Waymo: z-up world
 
 
 @pytest.mark.parametrize("compression", [0, 2, 3])

@@ -17,12 +17,15 @@ window:
   window_stride: null           # null = no overlap
   frame_stride: 1               # an int, or [lo, hi]: each window's stride drawn from lo..hi (stable per scene)
   min_window_frames: 12
-consistency:                    # frame-0 depth reprojected into frames 1 and judge_span must agree (last: recorded)
+consistency:                    # depth reprojected between frames chosen by camera motion must agree (static_windows.py)
   enabled: true
   tolerance: 0.03
   min_agreement: 0.6
   min_overlap: 50
-  judge_span: 4
+  min_baseline: 0.05            # a pair is far enough apart at this share of the median depth ...
+  min_rotation_deg: 5.0         # ... or this rotation
+  scene_anchors: 3              # per-scene pairs (source resolution), besides each window's
+  max_gravity_angle_deg: 30.0   # readers with a known world down (Waymo): camera y within this of it
 rigid_check:                    # moving cars' frame-0 points carried by their poses must land on later depth
   enabled: true
   tolerance: 0.05

@@ -9,7 +9,10 @@ Waymo's proto definitions and LiDAR range-image projection, not done here): `<se
 Conventions converted here, once: CUT3R's `cam2world = car_to_world @ cam_to_car @ inv(axes)`
 is already OpenCV (`pose_axes: opencv`); `pose_axes: waymo` reads poses still in Waymo's camera
 frame (x forward, y left, z up) and converts them with `c2w @ inv(AXES)`, AXES = [[0,-1,0],[0,0,-1],
-[1,0,0]] taking Waymo camera coordinates to OpenCV ones. Depth is sparse: non-finite and
+[1,0,0]] taking Waymo camera coordinates to OpenCV ones. Waymo's world is z up, so besides the
+multi-view depth check every sequence passes the gravity guard (`static_windows.check_gravity`:
+the OpenCV camera's y axis points down): poses left in the x-forward frame have a horizontal y
+axis, which a side camera's depth alone cannot show. Depth is sparse: non-finite and
 non-positive values become 0, and samples say `depth_kind: sparse`. The EXR files are read by the
 small scanline decoder below (OpenCV's EXR codec is often built without OpenEXR, as it is here):
 uncompressed, ZIPS and ZIP scanline files with HALF or FLOAT channels, which is what
@@ -32,6 +35,7 @@ from .base import SceneError, SceneRef, sanitise_key
 
 AXES = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 FRAME = re.compile(r"^(\d+)_(\d+)\.jpg$")
+WORLD_DOWN = np.array([0.0, 0.0, -1.0])  # Waymo's world (and vehicle) frame is z up: the gravity guard
 EXR_MAGIC = 20000630
 EXR_LINES = {0: 1, 2: 1, 3: 16}  # compression -> scanlines per chunk (NO, ZIPS, ZIP)
 EXR_TYPES = {1: np.dtype("<f2"), 2: np.dtype("<f4"), 0: np.dtype("<u4")}
@@ -187,4 +191,4 @@ class WaymoSource:
                                                                          "segment": seq.name, "camera": cam}})
 
     def convert(self, ref: SceneRef) -> Iterator[Sample]:
-        yield from iter_static_samples(self.read_scene(ref), self.options)
+        yield from iter_static_samples(self.read_scene(ref), self.options, world_down=WORLD_DOWN)
