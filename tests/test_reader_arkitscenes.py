@@ -192,3 +192,12 @@ def test_report_counts_frames_per_video(tmp_path):
                                     "dropped_without_pose": 6, "missing_depth": 1}
     for s in got.values():
         assert s["meta"]["report"]["kept"] == 53
+
+
+def test_flipped_pose_direction_fails_a_60fps_video(tmp_path):
+    fd.write_arkitscenes_video(tmp_path, "Training", "good", fps=60, duration_s=1.5)
+    fd.write_arkitscenes_video(tmp_path, "Training", "c2w", fps=60, duration_s=1.5, traj_c2w=True)
+    result, rep, got = run(tmp_path, tmp_path / "out", sky_from="poses",
+                           window={"window_length": 4, "frame_stride": 6, "min_window_frames": 2})
+    assert list(got) == ["good"] and result.failed == 1
+    assert "pose direction" in rep["c2w"]["reason"] and "scene frames" in rep["c2w"]["reason"]
