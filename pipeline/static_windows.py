@@ -362,12 +362,27 @@ def rotate_image(image: np.ndarray, quarter_turns_cw: int) -> np.ndarray:
     return np.ascontiguousarray(np.rot90(image, k=-(quarter_turns_cw % 4), axes=(0, 1)))
 
 
-def load_npz(path, what: str | None = None) -> dict[str, np.ndarray]:
-    """An npz's arrays without unpickling; any broken file is a SceneError naming it."""
+def load_npz(path, what: str | None = None, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """An npz's arrays (or only `keys`, those present) without unpickling; any broken file, or a
+    wanted member that is a pickled object array, is a SceneError naming it.
+
+    With `keys`, members are read straight from the zip (`<key>.npy` through numpy's .npy reader,
+    allow_pickle=False), so an npz that also holds pickled objects (CUT3R's
+    new_scene_metadata.npz: `image_collection`, `video_collection` dicts) is read without ever
+    touching them."""
     name = what or Path(path).name
     try:
-        with np.load(path, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
+        if keys is None:
+            with np.load(path, allow_pickle=False) as data:
+                return {k: data[k] for k in data.files}
+        out = {}
+        with zipfile.ZipFile(path) as archive:
+            members = set(archive.namelist())
+            for key in keys:
+                if f"{key}.npy" in members:
+                    with archive.open(f"{key}.npy") as f:
+                        out[key] = np.lib.format.read_array(f, allow_pickle=False)
+        return out
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise SceneError(f"{name}: unreadable npz ({exc})") from exc
 
@@ -381,7 +396,7 @@ def read_scene_metadata(scene_dir: Path, intrinsics_shape: tuple[int, ...]) -> t
     path = next((scene_dir / n for n in SCENE_METADATA if (scene_dir / n).exists()), None)
     if path is None:
         raise SceneError(f"neither {' nor '.join(SCENE_METADATA)} exists")
-    meta = load_npz(path)
+    meta = load_npz(path, keys=("images", "trajectories", "intrinsics"))  # new_*: pickled dicts beside them
     missing = [k for k in ("images", "trajectories", "intrinsics") if k not in meta]
     if missing:
         raise SceneError(f"{path.name}: missing key(s) {missing}")

@@ -559,9 +559,13 @@ def write_scannetpp(scene_dir: Path, sc: RigidScene, prefix: str = "DSC", trajec
         write_image(scene_dir / "depth" / f"{name}.png", _mm_png(sc.depth[t]))
     k = np.repeat(sc.K[None], sc.num_frames, 0).copy()
     k[:, :2, 2] += 0.5
+    extra = {}
+    if metadata == "new_scene_metadata.npz":  # generate_set_scannetpp.py also saves two pickled dicts
+        extra = {"image_collection": np.array({"dslr": list(range(sc.num_frames))}, dtype=object),
+                 "video_collection": np.array({"dslr": [names]}, dtype=object)}
     np.savez(scene_dir / metadata, images=np.array([n + ".jpg" for n in names]),
              trajectories=(sc.c2w if trajectories is None else trajectories).astype(np.float32),
-             intrinsics=k.astype(np.float32), pairs=np.zeros((0, 3), np.float32))
+             intrinsics=k.astype(np.float32), pairs=np.zeros((0, 3), np.float32), **extra)
     return scene_dir
 
 

@@ -76,3 +76,37 @@ def test_bad_input_is_reported_per_scene(scenes, tmp_path):
     assert "pose direction" in rep["w2c_dslr"]["reason"]
     assert "depth/DSC00002.png is missing" in rep["nodepth_dslr"]["reason"]
     assert "scene_metadata.npz: unreadable npz" in rep["badnpz_dslr"]["reason"]
+
+
+class _Boom:
+    """Unpickling this runs code: a reader that unpickles new_scene_metadata.npz would raise here."""
+
+    def __reduce__(self):
+        return (_explode, ())
+
+
+def _explode():
+    raise AssertionError("new_scene_metadata.npz was unpickled")
+
+
+def test_new_scene_metadata_with_pickled_dicts_is_read_without_unpickling(scenes, tmp_path):
+    dslr, _ = scenes
+    root = tmp_path / "data"
+    fd.write_scannetpp(root / "only_new", dslr, metadata="new_scene_metadata.npz")
+    path = root / "only_new" / "new_scene_metadata.npz"
+    with pytest.raises(ValueError, match="Object arrays cannot be loaded"):
+        with np.load(path, allow_pickle=False) as data:
+            data["image_collection"]
+    arrays = dict(np.load(path, allow_pickle=True))
+    arrays["image_collection"] = np.array(_Boom(), dtype=object)  # pickled: would explode if loaded
+    np.savez(path, **arrays)
+    fd.write_scannetpp(root / "objtraj", dslr, metadata="new_scene_metadata.npz")
+    arrays = dict(np.load(root / "objtraj" / "new_scene_metadata.npz", allow_pickle=True))
+    arrays["trajectories"] = np.array(list(arrays["trajectories"]) + [None], dtype=object)
+    np.savez(root / "objtraj" / "new_scene_metadata.npz", **arrays)
+    result, rep, got = run(root, tmp_path / "out")
+    assert list(got) == ["only_new_dslr"] and result.failed == 1
+    assert got["only_new_dslr"]["meta"]["source"]["metadata"] == "new_scene_metadata.npz"
+    np.testing.assert_allclose(got["only_new_dslr"]["intrinsics"][0], dslr.K, atol=1e-4)
+    assert "new_scene_metadata.npz: unreadable npz" in rep["objtraj_dslr"]["reason"]
+    assert "Object arrays cannot be loaded" in rep["objtraj_dslr"]["reason"]
