@@ -827,3 +827,90 @@ def write_arkitscenes_video(root: Path, split: str, video: str, fps: float = 60.
         rows.append(f"{video},1,{sky_meta}")
     meta.write_text("\n".join(rows) + "\n")
     return ArkitVideo(camera, t0, K, (h, w), frame_ts, pose_ts, vdir)
+
+
+# --------------------------------------------------------------------------- HyperSim as released
+
+# M_cam_from_uv rows of the published camera table (ml-hypersim contrib/mikeroberts3000/metadata_camera_parameters.csv):
+HYPERSIM_M_STANDARD = np.array([[0.5773502886169104, 0, 0], [0, 0.4330127164626828, 0], [0, 0, -1.0]])  # ai_001_001
+HYPERSIM_M_TILT_SHIFT = np.array([[0.579607251426182, 0.0, -0.06955286861651404],  # ai_037_002 (lens shift, offsets)
+                                  [0.0, 0.4346865334657201, 0.09273312506660672],
+                                  [-0.0, 0.004054126980668954, -1.003909173803896]])
+HYPERSIM_TABLE_COLUMNS = (["scene_name", "settings_output_img_height", "settings_output_img_width",
+                           "settings_units_info_meters_scale", "use_camera_physical", "camera_physical_horizontal_offset",
+                           "camera_physical_lens_shift", "camera_physical_vertical_offset"]
+                          + [f"M_cam_from_uv_{i}{j}" for i in range(3) for j in range(3)]
+                          + [f"M_proj_{i}{j}" for i in range(4) for j in range(4)])
+
+
+def _h5(path: Path, array: np.ndarray) -> None:
+    import h5py
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(path, "w") as f:  # as generate_hdf5_from_vrimg.py writes them
+        f.create_dataset("dataset", data=array, compression="gzip", compression_opts=9)
+
+
+@dataclass
+class HypersimTruth:
+    hit_m: np.ndarray  # (T,H,W,3) world points (metres) seen at each pixel centre
+    centre_m: np.ndarray  # (T,3) camera centres in metres
+
+
+def write_hypersim_camera_table(root: Path, rows: dict[str, tuple[tuple[int, int], np.ndarray]]) -> Path:
+    """`<root>/metadata_camera_parameters.csv` with one row per scene: (H, W) and M_cam_from_uv."""
+    path = root / "metadata_camera_parameters.csv"
+    lines = [",".join(HYPERSIM_TABLE_COLUMNS)]
+    for name, ((h, w), m) in rows.items():
+        vals = [name, f"{float(h)}", f"{float(w)}", "0.02539999969303608", "False", "", "", ""]
+        vals += [repr(float(x)) for x in np.asarray(m).ravel()] + ["0.0"] * 16
+        lines.append(",".join(vals))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_hypersim_raw(root: Path, scene: str, cam: str, m_cam_from_uv: np.ndarray, hw=(84, 112),
+                       num_frames: int = 4, meters_per_asset_unit: float = 0.0254, color_hdf5: bool = False,
+                       nan_pixel=(0, 0)) -> HypersimTruth:
+    """One camera trajectory of a HyperSim scene in the release's layout and bytes, rendered inside ROOM by
+    casting HyperSim's own rays (the ray-casting notebook: u = -1 + (2c+1)/W, v = 1 - (2r+1)/H,
+    ray = R_world_from_cam @ M_cam_from_uv @ (u, v, 1)); depth_meters = distance to the camera centre, float16."""
+    h, w = hw
+    sdir = root / scene
+    cam_c2w = room_camera(raw=False, pan_deg_s=30.0, speed=1.0).c2w(np.arange(num_frames) * 0.25)
+    r_gl = cam_c2w[:, :3, :3] @ geo.GL_TO_CV[:3, :3]  # HyperSim: x right, y up, z backwards
+    pos_asset = cam_c2w[:, :3, 3] / meters_per_asset_unit
+    _h5(sdir / "_detail" / cam / "camera_keyframe_positions.hdf5", pos_asset)
+    _h5(sdir / "_detail" / cam / "camera_keyframe_orientations.hdf5", r_gl)
+    (sdir / "_detail" / "metadata_scene.csv").write_text(
+        f"parameter_name,parameter_value\nmeters_per_asset_unit,{meters_per_asset_unit!r}\n")
+    cc, rr = np.meshgrid(np.arange(w), np.arange(h))
+    uv1 = np.stack([-1 + (2 * cc + 1) / w, 1 - (2 * rr + 1) / h, np.ones((h, w))], -1)
+    box = [(lo / meters_per_asset_unit, hi / meters_per_asset_unit) for lo, hi in ROOM]
+    hits = np.zeros((num_frames, h, w, 3))
+    for t in range(num_frames):
+        d = uv1 @ m_cam_from_uv.T @ r_gl[t].T  # world directions (asset units per unit of ray parameter)
+        o = pos_asset[t]
+        best = np.full((h, w), np.inf)
+        for axis, (lo, hi) in enumerate(box):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                for bound in (lo, hi):
+                    z = (bound - o[axis]) / d[..., axis]
+                    best = np.where((z > 1e-9) & (z < best), z, best)
+        hit = o + best[..., None] * d
+        hits[t] = hit * meters_per_asset_unit
+        dist = np.linalg.norm(hit - o, axis=-1) * meters_per_asset_unit
+        if nan_pixel is not None:
+            dist[nan_pixel] = np.nan  # no geometry hit
+        name = f"frame.{t:04d}"
+        _h5(sdir / "images" / f"scene_{cam}_geometry_hdf5" / f"{name}.depth_meters.hdf5", dist.astype(np.float16))
+        shade = 127 + 100 * np.sin(np.stack([3.1 * hits[t][..., 0] + 2.3 * hits[t][..., 2],
+                                             2.7 * hits[t][..., 1], 2.2 * hits[t][..., 0]], -1))
+        rgb = shade.astype(np.uint8)
+        preview = sdir / "images" / f"scene_{cam}_final_preview"
+        preview.mkdir(parents=True, exist_ok=True)
+        write_image(preview / f"{name}.tonemap.jpg", rgb, quality=95)
+        if color_hdf5:  # linear HDR colour at an arbitrary exposure
+            _h5(sdir / "images" / f"scene_{cam}_final_hdf5" / f"{name}.color.hdf5",
+                (3.7 * (rgb / 255.0) ** 2.2).astype(np.float16))
+    return HypersimTruth(hits, cam_c2w[:, :3, 3])

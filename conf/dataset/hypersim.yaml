@@ -1,11 +1,14 @@
-# HyperSim as CUT3R's preprocess_hypersim.py writes it (dataset-formats.md §5):
+# HyperSim (dataset-formats.md §5). layout preprocessed (CUT3R's preprocess_hypersim.py):
 # <root>/[<split>/]<scene>/<cam_NN>/<frame:06d>_{rgb.png, depth.npy (float32 m), cam.npz {intrinsics, pose c2w}}.
-# The raw HDF5 release is not read (it would need h5py).
+# layout raw (the release, unzipped): <root>/[<split>/]ai_VVV_NNN/{images/scene_cam_XX_{final_preview,final_hdf5,
+# geometry_hdf5}/frame.IIII.*, _detail/{metadata_scene.csv, cam_XX/camera_keyframe_*.hdf5}} and the published
+# camera table at <root>/metadata_camera_parameters.csv (pipeline/sources/hypersim_raw.py).
 name: hypersim
 root: null
-layout: preprocessed
+layout: preprocessed            # preprocessed | raw
 splits: null
-depth_kind: planar              # planar (CUT3R output) | ray (HyperSim's distance to the camera centre)
+depth_kind: planar              # preprocessed: planar (CUT3R output) | ray (HyperSim's distance to the camera centre)
+rgb: tonemap                    # raw: tonemap (frame.IIII.tonemap.jpg) | color_hdf5 (frame.IIII.color.hdf5, tone-mapped here)
 window:
   window_length: 48             # frames per sample; the loader draws 12-24-frame clips inside
   window_stride: null           # null = no overlap

@@ -107,7 +107,7 @@ def _hypersim(cfg):
 
     ds = cfg["dataset"]
     return HypersimSource(ds["root"], _static_options(cfg), layout=ds.get("layout", "preprocessed"),
-                          splits=ds.get("splits"), depth_kind=ds.get("depth_kind", "planar"))
+                          splits=ds.get("splits"), depth_kind=ds.get("depth_kind", "planar"), rgb=ds.get("rgb", "tonemap"))
 
 
 def _waymo(cfg):

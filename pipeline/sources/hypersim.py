@@ -1,7 +1,7 @@
-"""HyperSim as CUT3R's preprocess_hypersim.py writes it (the package SM4RT's depth_hypersim.py reads).
+"""HyperSim: the raw release as downloaded (`dataset.layout: raw`, read in hypersim_raw.py with h5py)
+and the package CUT3R's preprocess_hypersim.py writes (`preprocessed`, what SM4RT's depth_hypersim.py reads).
 
-Layout under `dataset.root` (`dataset.layout: preprocessed`; the raw HDF5 release is not read here,
-which keeps h5py out of the dependencies): `<scene>/<cam_NN>/<frame:06d>_rgb.png`, `_depth.npy`
+Preprocessed layout under `dataset.root`: `<scene>/<cam_NN>/<frame:06d>_rgb.png`, `_depth.npy`
 (float32 metres) and `_cam.npz {intrinsics (3,3), pose (4,4)}`. Each camera trajectory of a scene is
 one sequence (`<scene>_<cam_NN>`); `<root>/<split>/<scene>/...` gives a split, else `train`.
 
@@ -9,7 +9,7 @@ Conventions converted here, once: `pose` is OpenCV camera-to-world (CUT3R alread
 `R_c2w · diag(1,-1,-1)` and the metres-per-asset-unit scale); `depth_kind: planar` (CUT3R's
 output) is z, `depth_kind: ray` is HyperSim's own distance to the camera centre and is turned into
 z with `geometry.ray_distance_to_planar`; non-finite and non-positive depth becomes 0 (HyperSim
-has NaN where no geometry was hit).
+has NaN where no geometry was hit). The raw layout's conventions are in hypersim_raw.py.
 """
 from __future__ import annotations
 
@@ -23,6 +23,7 @@ from .. import geometry as geo
 from ..shards import Sample
 from ..static_windows import StaticOptions, first_image_hw, image_loaders, iter_static_samples, load_npz
 from ..windows import TrackScene
+from . import hypersim_raw
 from .base import SceneError, SceneRef, sanitise_key
 
 FRAME = re.compile(r"^(\d+)_rgb\.(png|jpg)$")
@@ -47,16 +48,24 @@ class HypersimSource:
     name = "hypersim"
 
     def __init__(self, root: str | Path, options: StaticOptions, layout: str = "preprocessed",
-                 splits: list[str] | None = None, depth_kind: str = "planar"):
-        if layout != "preprocessed":
-            raise ValueError("hypersim supports dataset.layout=preprocessed only (raw HDF5 needs h5py)")
+                 splits: list[str] | None = None, depth_kind: str = "planar", rgb: str = "tonemap"):
+        if layout not in ("raw", "preprocessed"):
+            raise ValueError(f"dataset.layout must be raw or preprocessed, got {layout!r}")
         if depth_kind not in ("planar", "ray"):
             raise ValueError(f"dataset.depth_kind must be planar or ray, got {depth_kind!r}")
+        if rgb not in ("tonemap", "color_hdf5"):
+            raise ValueError(f"dataset.rgb must be tonemap or color_hdf5, got {rgb!r}")
         self.root, self.options, self.splits, self.depth_kind = Path(root), options, splits, depth_kind
+        self.layout, self.rgb = layout, rgb
+        self._table = None
 
     def list_scenes(self) -> list[SceneRef]:
         if not self.root.is_dir():
             raise FileNotFoundError(f"dataset root {self.root} is not a folder")
+        if self.layout == "raw":
+            refs = [SceneRef(sanitise_key(sid), split, str(cam)) for split, sid, cam in hypersim_raw.list_raw_scenes(self.root)]
+            refs.sort(key=lambda r: (r.split, r.scene_id))
+            return [r for r in refs if not self.splits or r.split in self.splits]
         refs = []
         for cam in sorted(self.root.glob("*/cam_*")) + sorted(self.root.glob("*/*/cam_*")):
             if not cam.is_dir():
@@ -68,6 +77,10 @@ class HypersimSource:
         return [r for r in refs if not self.splits or r.split in self.splits]
 
     def read_scene(self, ref: SceneRef) -> TrackScene:
+        if self.layout == "raw":
+            if self._table is None:  # one read per worker of the ~460-row table
+                self._table = hypersim_raw.read_camera_table(self.root / hypersim_raw.CAMERA_TABLE)
+            return hypersim_raw.read_raw_scene(ref, self.root, self._table, self.rgb, self.name)
         cam = Path(ref.location)
         frames = sorted((int(m.group(1)), p) for p in cam.iterdir() if (m := FRAME.match(p.name)))
         if not frames:
