@@ -78,3 +78,13 @@ def test_waymo_axes_read_as_opencv_fail_and_bad_files_are_reported(scene, tmp_pa
     with pytest.raises(ExrError, match="not an OpenEXR"):
         (tmp_path / "x.exr").write_bytes(b"\0" * 64)
         read_exr(tmp_path / "x.exr")
+
+
+def test_side_camera_with_unconverted_axes_fails_the_gravity_guard(tmp_path):
+    side = fd.make_rigid_scene(N, HW, seed=2, world_rotation=np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]))
+    fd.write_waymo_preprocessed(tmp_path / "d" / "seg", side, cam=4)
+    fd.write_waymo_preprocessed(tmp_path / "d" / "segaxes", side, cam=4, waymo_axes=True)
+    result, rep, got = run(tmp_path / "d", tmp_path / "out")
+    assert list(got) == ["seg_cam4"] and result.failed == 1
+    assert "from the world's down" in rep["segaxes_cam4"]["reason"]
+    assert got["seg_cam4"]["meta"]["multiview_check"]["scene"]["gravity"]["median_deg"] < 1.0
