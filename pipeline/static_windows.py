@@ -124,15 +124,22 @@ def plan_strided_windows(num_frames: int, opts: StaticOptions, key: str) -> list
 def reprojection_agreement(depth: np.ndarray, intrinsics: np.ndarray, cam2world: np.ndarray, i: int, j: int,
                            tolerance: float, mask: np.ndarray | None = None,
                            motion: np.ndarray | None = None,
-                           target_mask: np.ndarray | None = None) -> tuple[float, int]:
-    """Fraction of frame-i depth points (optionally only `mask`, optionally moved by the 4x4
-    `motion` in the world) whose projection into frame j agrees with frame j's depth; and how many
-    landed on a valid pixel of frame j (optionally only pixels in `target_mask`)."""
+                           target_mask: np.ndarray | None = None, pixel_stride: int = 1) -> tuple[float, int]:
+    """Fraction of frame-i depth points (optionally only `mask`, only every `pixel_stride`-th row
+    and column, optionally moved by the 4x4 `motion` in the world) whose projection into frame j
+    agrees with frame j's depth; and how many landed on a valid pixel of frame j (optionally only
+    pixels in `target_mask`)."""
     h, w = depth.shape[1:]
     valid = depth[i] > 0 if mask is None else (depth[i] > 0) & mask
+    if pixel_stride > 1:
+        valid = valid.copy()
+        valid[np.arange(h) % pixel_stride != 0] = False
+        valid[:, np.arange(w) % pixel_stride != 0] = False
     if not valid.any():
         return 0.0, 0
-    pts = geo.apply_se3(cam2world[i], geo.unproject(depth[i], intrinsics[i])[valid])
+    row, col = np.nonzero(valid)
+    rays = np.stack([col, row, np.ones_like(col)], -1).astype(np.float64) @ np.linalg.inv(intrinsics[i]).T
+    pts = geo.apply_se3(cam2world[i], rays * depth[i][valid][:, None])
     if motion is not None:
         pts = geo.apply_se3(motion, pts)
     uv, z = geo.world_to_pixels(pts, cam2world[j], intrinsics[j])
@@ -173,10 +180,10 @@ def moved_partner(c2w: np.ndarray, i: int, depth_i: np.ndarray, opts: Consistenc
     return int(later[k]), {"baseline": float(base[k] / scale), "rotation_deg": float(rot[k]), "moved": bool(far.size)}
 
 
-def _judge(depth, k, c2w, i, j, opts, what: str, names) -> dict:
+def _judge(depth, k, c2w, i, j, opts, what: str, names, pixel_stride: int = 1) -> dict:
     """Frame i's depth against frame j's (arrays of whole windows or just these two frames, with
     `names` their labels); SceneError when they disagree."""
-    fraction, overlap = reprojection_agreement(depth, k, c2w, i, j, opts.tolerance)
+    fraction, overlap = reprojection_agreement(depth, k, c2w, i, j, opts.tolerance, pixel_stride=pixel_stride)
     judged = overlap >= opts.min_overlap
     if judged and fraction < opts.min_agreement:
         raise SceneError(
@@ -209,6 +216,9 @@ def check_multiview(sample: Sample, opts: ConsistencyOptions) -> dict:
     return {"tolerance": opts.tolerance, "pairs": pairs}
 
 
+SCENE_PAIR_POINTS = 100_000  # source pixels judged per scene pair (a 1920x1280 frame: every 5th row and column)
+
+
 def check_scene_pairs(scene: TrackScene, opts: ConsistencyOptions) -> list[dict]:
     """The per-scene multi-view check at source resolution: `scene_anchors` anchors spread over the
     scene, each against its first later frame that moved enough (SceneError when they disagree)."""
@@ -224,8 +234,9 @@ def check_scene_pairs(scene: TrackScene, opts: ConsistencyOptions) -> list[dict]
             continue
         pair = np.array([a, j])
         depth = np.stack([depth_a, scene.load_depth(np.array([j]))[0]]).astype(np.float64)
-        out.append({"frames": [names[a], names[j]], **motion,
-                    **_judge(depth, k[pair], c2w[pair], 0, 1, opts, "scene frames", (names[a], names[j]))})
+        stride = max(1, int(np.ceil(np.sqrt(depth_a.size / SCENE_PAIR_POINTS))))  # full-size frames: a grid
+        out.append({"frames": [names[a], names[j]], **motion, "pixel_stride": stride,
+                    **_judge(depth, k[pair], c2w[pair], 0, 1, opts, "scene frames", (names[a], names[j]), stride)})
     return out
 
 

@@ -118,3 +118,13 @@ def test_pairs_are_chosen_by_motion_not_index():
     still = np.repeat(c2w[:1], 10, 0)
     j, motion = moved_partner(still, 0, depth, ConsistencyOptions())
     assert not motion["moved"]
+
+
+def test_large_frames_are_judged_on_a_pixel_grid(scenes):
+    c2w, depth, _ = scenes["room 10 fps"]
+    ks = np.repeat(K[None], len(c2w), 0)
+    full = reprojection_agreement(depth.astype(np.float64), ks, c2w, 0, 7, 0.03)
+    grid = reprojection_agreement(depth.astype(np.float64), ks, c2w, 0, 7, 0.03, pixel_stride=3)
+    assert grid[1] == pytest.approx(full[1] / 9, rel=0.15) and grid[0] == pytest.approx(full[0], abs=0.03)
+    bad = FLIPS["transposed rotation"](c2w)
+    assert reprojection_agreement(depth.astype(np.float64), ks, bad, 0, 7, 0.03, pixel_stride=3)[0] < 0.6
