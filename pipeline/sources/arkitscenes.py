@@ -174,10 +174,8 @@ class ARKitScenesSource:
         if not traj_path.exists():
             raise SceneError("lowres_wide.traj is missing")
         traj_ts, traj_w2c = read_traj(traj_path)
-        order = np.argsort(traj_ts, kind="stable")
-        traj_ts, traj_c2w = traj_ts[order], geo.invert_se3(traj_w2c[order])  # .traj is world-to-camera
-        if np.any(np.diff(traj_ts) <= 0):
-            raise SceneError(f"{traj_path.name}: repeated timestamps")
+        traj_ts, first = np.unique(traj_ts, return_index=True)  # sorted; a repeated timestamp keeps its first pose
+        traj_c2w = geo.invert_se3(traj_w2c[first])  # .traj is world-to-camera
         regex = re.compile(rf"^{re.escape(video.name)}_(\d+(?:\.\d+)?)\.png$")
         stamped = sorted((float(m.group(1)), m.group(1), p)
                          for p in (video / "lowres_wide").iterdir() if (m := regex.match(p.name)))
