@@ -1,5 +1,8 @@
 # python -m train.evaluate ckpt=<checkpoint | none> [data=<shards>] [key=value ...]  (see train/evaluate.py)
-ckpt: ???               # platform .safetensors | trainer step-*.pt | run folder | released sm4rt.pt | none (random weights)
+# python -m train.evaluate benchmark=<name> benchmark.root=<release> [ckpt=...|predictions=<dir>] out=<dir>  (train/benchmarks/)
+benchmark: null         # a conf/benchmark/<name>.yaml (loaded under this key; benchmark.<switch>=... overrides it)
+predictions: null       # with benchmark=: score these stored predictions (any method's) instead of running ckpt
+ckpt: ???               # (optional with benchmark= and predictions=) platform .safetensors | trainer step-*.pt | run folder | released sm4rt.pt | none (random weights)
 model: giant            # config for ckpt=none, step-*.pt and the released file (tiny for smoke tests)
 data: null              # shards: a folder (searched for .tar), a .tar; null = the built-in sample's validation shards
 sample:                 # the built-in sample (data=null), made under root on first use (as the smoke trainer's)

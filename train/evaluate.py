@@ -37,6 +37,7 @@ Outputs: ``<out>/evaluation.json`` (config, checkpoint, per-video and aggregate 
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -243,15 +244,73 @@ def evaluate(cfg: dict) -> dict:
     return results
 
 
-def main(argv: Sequence[str] | None = None) -> dict:
+BENCHMARK_CONF = Path(__file__).resolve().parent.parent / "conf" / "benchmark"
+
+
+def benchmark_config(argv: Sequence[str]):
+    """``conf/evaluate.yaml`` with ``conf/benchmark/<name>.yaml`` under ``benchmark`` and the other
+    ``key=value`` overrides (``benchmark.<switch>=...`` included) merged on top; struct mode, so a
+    misspelt switch is an error. ``ckpt`` is optional here (``predictions=`` instead)."""
+    from omegaconf import OmegaConf
+
+    from model.predict import CONF_DIR
+
+    names = [a.split("=", 1)[1] for a in argv if a.startswith("benchmark=")]
+    rest = [a for a in argv if not a.startswith("benchmark=")]
+    name = names[-1]
+    path = BENCHMARK_CONF / f"{name}.yaml"
+    if not path.exists():
+        known = sorted(p.stem for p in BENCHMARK_CONF.glob("*.yaml"))
+        raise SystemExit(f"unknown benchmark {name!r}; conf/benchmark/ has {known}")
+    base = OmegaConf.load(CONF_DIR / "evaluate.yaml")
+    base.ckpt = None
+    base.benchmark = OmegaConf.load(path)
+    OmegaConf.set_struct(base, True)
+    bad = [a for a in rest if "=" not in a]
+    if bad:
+        raise SystemExit(f"arguments must be key=value, got {bad} (see conf/evaluate.yaml, {path.name})")
+    try:
+        cfg = OmegaConf.merge(base, OmegaConf.from_dotlist(rest))
+    except Exception as exc:  # omegaconf's ConfigKeyError etc.
+        raise SystemExit(f"bad override: {exc}") from None
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:
+        raise SystemExit(f"missing required value(s): {', '.join(k + '=...' for k in missing)}")
+    OmegaConf.resolve(cfg)
+    return cfg
+
+
+def run_benchmark(cfg) -> dict | None:
+    """``benchmark=<name>``: the benchmark layer (train/benchmarks/core.py)."""
+    from .benchmarks.core import RunContext, load_benchmark
+
+    ckpt = None if cfg.ckpt is None else str(cfg.ckpt)  # "none" = random weights (smoke tests)
+    if ckpt is None and cfg.predictions is None:
+        raise SystemExit(f"benchmark={cfg.benchmark.name}: pass ckpt=<checkpoint> (predict and score) "
+                         "or predictions=<dir> (score stored predictions)")
+    bench = load_benchmark(cfg.benchmark)
+    ctx = RunContext(out=Path(cfg.out), ckpt=None if ckpt is None else str(ckpt),
+                     predictions=None if cfg.predictions is None else Path(str(cfg.predictions)),
+                     model=cfg.model, device=str(cfg.device), seed=int(cfg.seed),
+                     workers=cfg.benchmark.get("workers"), rank=int(os.environ.get("RANK", "0")),
+                     world_size=int(os.environ.get("WORLD_SIZE", "1")), extra=cfg)
+    return bench.run(ctx)
+
+
+def main(argv: Sequence[str] | None = None) -> dict | None:
     from model.predict import load_config
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if any(a in ("-h", "--help") for a in argv):
         print(__doc__)
         raise SystemExit(0)
+    if any(a.startswith("benchmark=") for a in argv):
+        return run_benchmark(benchmark_config(argv))
     return evaluate(load_config("evaluate", argv))
 
 
 if __name__ == "__main__":
-    main()
+    from .benchmarks.core import exit_code
+
+    _res = main()
+    sys.exit(exit_code(_res) if _res is not None and "benchmark" in _res else 0)

@@ -1,0 +1,78 @@
+"""The benchmark core through the command: config loading, dispatch, scoring stored predictions,
+results files, bad-input accounting, exit status."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.tapvid3d_release import write_predictions, write_release
+from train import evaluate
+from train.benchmarks import core
+
+REPO = Path(__file__).resolve().parents[1]
+NAMES = {"adt": ["a0.npz", "a1.npz"], "pstudio": ["p0.npz"], "drivetrack": ["d0.npz", "d1.npz", "d2.npz"]}
+
+
+@pytest.fixture()
+def release(tmp_path):
+    root = tmp_path / "tapvid3d"
+    return root, write_release(root, NAMES)
+
+
+def _args(root, out, preds, *extra):
+    return ["benchmark=tapvid3d", f"benchmark.root={root}", "benchmark.split=folder", f"predictions={preds}",
+            f"out={out}", "benchmark.workers=1", *extra]
+
+
+def test_oracle_predictions_score_perfectly_and_results_are_labelled(release, tmp_path):
+    root, gt = release
+    write_predictions(tmp_path / "pred", gt, lambda s, n, tr, v: (tr * 3.0, v))  # median scaling undoes x3
+    res = evaluate.main(_args(root, tmp_path / "out", tmp_path / "pred"))
+    m = res["metrics"]["median"]
+    assert set(m) == {"adt", "pstudio", "drivetrack", "average"}
+    for sub in m.values():
+        assert sub["average_jaccard"] == pytest.approx(1.0) and sub["occlusion_accuracy"] == 1.0
+    assert res["videos"]["expected"] == res["videos"]["scored"] == 6 and not res["incomplete"]
+    assert res["protocol"]["split"] == "folder" and res["protocol"]["resolution"] == 256
+    on_disk = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert on_disk["metrics"] == json.loads(json.dumps(res["metrics"]))
+    assert on_disk["commit"]["sha"] and on_disk["checkpoint"] is None
+    lines = (tmp_path / "out" / "per_video.jsonl").read_text().splitlines()
+    assert len(lines) == 6 and all(json.loads(x)["status"] == "scored" for x in lines)
+    md = (tmp_path / "out" / "results.md").read_text()
+    assert "INCOMPLETE" not in md and "32.5" in md  # the paper's SM4RT ADT AJ beside ours
+    assert core.exit_code(res) == 0
+
+
+def test_missing_prediction_is_reported_and_the_run_exits_nonzero(release, tmp_path):
+    root, gt = release
+    write_predictions(tmp_path / "pred", gt)
+    (tmp_path / "pred" / "adt" / "a1.npz").unlink()
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "train.evaluate", *_args(root, out, tmp_path / "pred")],
+                          cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 1, proc.stderr
+    assert "FAILED adt/a1" in proc.stderr
+    res = json.loads((out / "results.json").read_text())
+    assert res["incomplete"] and res["videos"]["scored"] == 5
+    assert res["videos"]["failed"] == [{"subset": "adt", "name": "a1", "stage": "prediction",
+                                        "reason": f"missing prediction {tmp_path / 'pred' / 'adt' / 'a1.npz'}"}]
+    assert res["videos"]["per_subset"]["adt"] == {"expected": 2, "scored": 1}
+    # the reference's rule (a failed video scores zeros), labelled, beside ours
+    assert res["metrics_zero_filled"]["metrics"]["median"]["adt"]["average_jaccard"] == pytest.approx(0.5)
+    assert "INCOMPLETE" in (out / "results.md").read_text()
+
+
+def test_neither_ckpt_nor_predictions_is_a_clear_error(release, tmp_path):
+    root, _ = release
+    with pytest.raises(SystemExit, match="ckpt=<checkpoint>.*predictions=<dir>"):
+        evaluate.main(["benchmark=tapvid3d", f"benchmark.root={root}", f"out={tmp_path}"])
+    with pytest.raises(SystemExit, match="unknown benchmark"):
+        evaluate.main(["benchmark=nope", f"out={tmp_path}"])
+    with pytest.raises(SystemExit, match="bad override"):
+        evaluate.main(["benchmark=tapvid3d", "benchmark.no_such_switch=1", f"predictions={tmp_path}"])
