@@ -218,3 +218,24 @@ def test_restricted_unpickler_rejects_other_globals(tmp_path, capsys):
     with pytest.raises(pickle.UnpicklingError):
         load_tapvid3d_npz(path, allow_restricted_unpickle=True)
     assert "executed" not in capsys.readouterr().out
+
+
+def test_batched_layout_recognised_by_shape_and_order_overrides():
+    rng = np.random.default_rng(5)
+    (gt, occ), (gt2, occ2) = _random_video(rng), _random_video(rng)
+    pred, pred2 = gt + rng.normal(0, 0.05, gt.shape), gt2 * 1.3
+    args = (np.stack([occ, occ2]), np.stack([gt, gt2]), np.stack([occ, occ2]), np.stack([pred, pred2]),
+            np.stack([INTR, INTR]) / 100)
+    batch = tapvid3d(*args)  # (b, n, t) without order=
+    assert batch["average_jaccard"].shape == (2,)
+    explicit = tapvid3d(*args, order="b n t")
+    for k in batch:
+        assert batch[k] == pytest.approx(explicit[k])
+    assert batch["average_jaccard"][0] == pytest.approx(tapvid3d(occ, gt, occ, pred, INTR / 100)["average_jaccard"])
+    # an explicit order still wins: the same (b, n, t) arrays read as 'b t n' are other videos
+    swapped = tapvid3d(*(a.swapaxes(1, 2) if a.ndim >= 3 else a for a in args), order="b t n")
+    assert swapped["average_jaccard"] == pytest.approx(batch["average_jaccard"])
+    with pytest.raises(ValueError, match="expected 3 dims"):
+        tapvid3d(occ, gt, occ, pred, INTR / 100, order="b n t")
+    with pytest.raises(ValueError, match=r"\(b, n, t\)"):
+        tapvid3d(occ[None, None], gt, occ, pred, INTR / 100)

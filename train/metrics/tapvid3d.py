@@ -65,6 +65,15 @@ def _to_bnt(x: np.ndarray, order: str, has_coord: bool) -> np.ndarray:
     return np.transpose(x, perm)
 
 
+def _order_from_shape(occ_ndim: int, tracks_ndim: int) -> str:
+    if (occ_ndim, tracks_ndim) == (2, 3):
+        return "n t"
+    if (occ_ndim, tracks_ndim) == (3, 4):
+        return "b n t"
+    raise ValueError(f"occlusion / tracks must be (n, t) / (n, t, 3) or (b, n, t) / (b, n, t, 3); "
+                     f"got {occ_ndim} / {tracks_ndim} dims")
+
+
 def _norms(x: np.ndarray) -> np.ndarray:
     # The reference floors the squared norm at 1e-12 (norm >= 1e-6).
     return np.sqrt(np.maximum(1e-12, np.sum(np.square(x), axis=-1)))
@@ -113,7 +122,7 @@ def tapvid3d(
     query_points=None,
     fixed_metric_threshold: bool = False,
     *,
-    order: str = "n t",
+    order: str | None = None,
     trackwise: bool = False,
     local_neighborhood_thresh: float = 0.05,
 ) -> dict:
@@ -128,7 +137,9 @@ def tapvid3d(
       query_points: (n, 3) or (b, n, 3) as (t, y, x); needed by ``per_trajectory``,
         ``local_neighborhood`` and ``median_on_queries``.
       fixed_metric_threshold: use the fixed metric bubbles instead of depth-adaptive thresholds.
-      order: 'n t' (default), 't n', 'b n t' or 'b t n'.
+      order: 'n t', 't n', 'b n t' or 'b t n'; None (default) recognises the layout by shape:
+        2-dim occlusion / 3-dim tracks are one video 'n t', 3-dim / 4-dim a batch 'b n t'
+        (give ``order`` explicitly for the 't' first layouts).
       trackwise: sum over frames only (one value per track).
 
     Returns:
@@ -137,6 +148,8 @@ def tapvid3d(
     """
     if scaling not in SCALINGS:
         raise ValueError(f"unknown scaling {scaling!r}; choose from {SCALINGS}")
+    if order is None:
+        order = _order_from_shape(np.ndim(gt_occluded), np.ndim(gt_tracks))
     batched = "b" in order.split()
     gt_occ = _to_bnt(as_numpy(gt_occluded).astype(bool), order, False)
     pr_occ = _to_bnt(as_numpy(pred_occluded).astype(bool), order, False)
