@@ -341,7 +341,8 @@ def predict_half(bench: Benchmark, ctx: RunContext, ckpt: dict) -> list[dict]:
     if todo:
         from .inference import Inference
 
-        model = Inference.load(ctx.ckpt, ctx.model, ctx.device, ctx.seed, local_rank=_local_rank())
+        model = Inference.load(ctx.ckpt, ctx.model, ctx.device, ctx.seed, local_rank=_local_rank(),
+                               long_side=int(bench.cfg.get("long_side", 518)))
         for v in todo:
             try:
                 arrays = bench.predict(model, v)

@@ -5,7 +5,8 @@ protocol on the released ``.npz`` files.
   never unpickled); subsets ``adt``, ``pstudio``, ``drivetrack``.
 * Split lists: ``tapvid3d_splits.json`` = tapnet's ``splits/tapvid3d_splits.py`` MINIVAL_FILES /
   FULL_EVAL_FILES (source and commit inside). ``split=folder`` scores every ``.npz`` found under
-  ``<root>/<subset>/`` instead (miniatures, custom sets; labelled so in the protocol).
+  ``<root>/<subset>/`` instead, ``files={subset: [names]}`` an explicit list (miniatures, custom
+  sets; labelled so in the protocol).
 * Predictions: the reference's layout, ``<predictions>/<subset>/<same file name>.npz`` with
   ``tracks_XYZ`` (T, N, 3) float in each frame's camera and ``visibility`` (T, N) bool.
 * Scoring: intrinsics x 256 / min(H, W) of the first JPEG (§1.3), each of ``scalings``
@@ -64,7 +65,9 @@ class TapVid3D(Benchmark):
         out = []
         for subset in self.cfg["subsets"]:
             folder = self.root / subset
-            if self.cfg["split"] == "folder":
+            if self.cfg.get("files") is not None:
+                names = list(self.cfg["files"].get(subset, []))
+            elif self.cfg["split"] == "folder":
                 names = sorted(p.name for p in folder.glob("*.npz"))
             else:
                 names = split_files(str(self.cfg["split"]), subset)
@@ -73,7 +76,8 @@ class TapVid3D(Benchmark):
 
     def protocol(self) -> dict:
         c = self.cfg
-        return {"split": c["split"], "subsets": list(c["subsets"]), "scalings": list(c["scalings"]),
+        split = c["split"] if c.get("files") is None else f"files listed in benchmark.files (not {c['split']})"
+        return {"split": split, "subsets": list(c["subsets"]), "scalings": list(c["scalings"]),
                 "resolution": int(c["resolution"]),
                 "thresholds": "fixed metric {0.01, 0.04, 0.16, 0.64, 2.56} m" if c["fixed_metric_threshold"]
                 else "depth-adaptive k * z_gt / sqrt(fx fy), k in {1, 2, 4, 8, 16}",
@@ -81,7 +85,7 @@ class TapVid3D(Benchmark):
                 "frames": "all frames of each video",
                 "reference": "google-deepmind/tapnet tapvid3d/evaluation/evaluate_model.py @ c2cbab8",
                 "query_rule": "train/benchmarks/tracks.py (predictions written by ckpt=)",
-                "occlusion_tolerance": float(c["occlusion_tolerance"])}
+                "predict": {"long_side": int(c["long_side"]), "occlusion_tolerance": float(c["occlusion_tolerance"])}}
 
     # -- ground truth
     def _gt(self, video: Video, decode_images: bool = False) -> dict:
