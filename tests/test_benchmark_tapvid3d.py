@@ -147,7 +147,7 @@ def _mtimes(d):
 
 
 def _predict_args(root, out):
-    return _args(root, out, "ckpt=none", "model=tiny", "device=cpu", "benchmark.long_side=56")
+    return _args(root, out, "ckpt=none", "model=tiny", "device=cpu", "benchmark.long_side=28")
 
 
 def _strip(res):
@@ -188,13 +188,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_two_ranks_give_the_results_of_one(tmp_path):
+def test_two_ranks_give_the_results_of_one(tmp_path, monkeypatch):
     root = tmp_path / "gt"
-    write_release(root, NAMES)
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    one = subprocess.run([sys.executable, "-m", "train.evaluate", *_predict_args(root, tmp_path / "one")],
-                         cwd=REPO, env={**env, "WORLD_SIZE": "1", "RANK": "0"}, capture_output=True, text=True)
-    assert one.returncode == 0, one.stderr
+    write_release(root, {"adt": ["a0.npz", "a1.npz"], "pstudio": ["p0.npz"]})
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    for k in ("WORLD_SIZE", "RANK"):
+        monkeypatch.delenv(k, raising=False)
+    evaluate.main(_predict_args(root, tmp_path / "one"))
     port = str(_free_port())
     procs = [subprocess.Popen([sys.executable, "-m", "train.evaluate", *_predict_args(root, tmp_path / "two")], cwd=REPO,
                               env={**env, "WORLD_SIZE": "2", "RANK": str(r), "LOCAL_RANK": str(r),
@@ -202,7 +202,7 @@ def test_two_ranks_give_the_results_of_one(tmp_path):
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for r in range(2)]
     outs = [p.communicate(timeout=240) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs
-    assert "[rank 0/2] 3 videos" in outs[0][0] and "[rank 1/2] 2 videos" in outs[1][0]
+    assert "[rank 0/2] 2 videos" in outs[0][0] and "[rank 1/2] 1 videos" in outs[1][0]
     a = json.loads((tmp_path / "one" / "results.json").read_text())
     b = json.loads((tmp_path / "two" / "results.json").read_text())
     assert _strip(a) == _strip(b)

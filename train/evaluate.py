@@ -1,4 +1,15 @@
-"""Evaluate a checkpoint on held-out dense-rigid shards, Kubric-Rigid-Eval style (paper Table 4).
+"""Evaluate a checkpoint: on a public benchmark (``benchmark=``), or on held-out dense-rigid shards.
+
+    python -m train.evaluate benchmark=<name> benchmark.root=<release as downloaded>
+                             [ckpt=<checkpoint> | predictions=<dir>] [benchmark.split=...]
+                             [benchmark.subsets=[...]] [benchmark.<protocol switch>=...] out=<dir>
+
+loads ``conf/benchmark/<name>.yaml`` under ``benchmark`` and runs the benchmark layer
+(``train/benchmarks/``: predict half with ``ckpt=``, score half on ``predictions=`` or the
+predicted files; ``out/results.json``, ``results.md``, ``per_video.jsonl``; exit status 1 when
+any video is not scored). Without ``benchmark=``, the shard evaluation below (the functions of
+``train/benchmarks/kubric_rigid.py``; ``benchmark=kubric_rigid benchmark.source=shards`` scores
+the same shards on Table 4's protocol):
 
     python -m train.evaluate ckpt=<checkpoint | none> [model=giant|tiny] [data=<shards: folder, .tar>]
                              [out=outputs/evaluate] [grouping.enabled=true] [frames=24] [max_samples=N] ...
@@ -43,133 +54,17 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
-import torch
 
 from pipeline import shards as shard_io
 
-from .metrics import aggregate_von_mises, metric_intrinsics, pose_auc, tapvid3d, video_depth, von_mises_video, world_to_camera, worldtrack
-
-VM_KEYS = ("fg_dynamic", "fg_dynamic_edge_filtered", "bg_dynamic", "fg_initial")
-
-
-def visibility(cam_tracks: np.ndarray, depth: np.ndarray, intrinsics: np.ndarray, tol: float) -> np.ndarray:
-    """(t, n) bool: in the image, in front, and not behind the depth map by more than ``tol``."""
-    t, h, w = depth.shape
-    z = cam_tracks[..., 2]
-    zs = np.where(z > 1e-9, z, 1e-9)
-    u = intrinsics[:, None, 0, 0] * cam_tracks[..., 0] / zs + intrinsics[:, None, 0, 2]
-    v = intrinsics[:, None, 1, 1] * cam_tracks[..., 1] / zs + intrinsics[:, None, 1, 2]
-    ui, vi = np.round(u).astype(np.int64), np.round(v).astype(np.int64)
-    inside = np.isfinite(z) & (z > 1e-9) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
-    d = depth[np.arange(t)[:, None], np.clip(vi, 0, h - 1), np.clip(ui, 0, w - 1)]
-    return inside & (d > 0) & (z <= d * (1 + tol))
-
-
-def score_video(pred: dict, sample: dict, num_tracks: int = 2048, occlusion_tolerance: float = 0.03,
-                scaling: str = "median", seed: int = 0) -> dict:
-    """All numbers of one video. ``pred``: numpy ``tracks`` (S,H,W,3), ``depth`` (S,H,W),
-    ``cam2world`` (S,4,4), ``intrinsics`` (S,3,3); ``sample``: a decoded dense_rigid sample
-    (already cut to the same S frames)."""
-    s, h, w = sample["depth"].shape
-    gt = shard_io.dense_tracks(sample).reshape(s, h * w, 3)
-    labels = sample["instance_map"].reshape(-1)
-    valid0 = np.isfinite(gt[0]).all(axis=1) & (sample["depth"][0].reshape(-1) > 0)
-    gt_filled = np.where(np.isfinite(gt), gt, 0.0)
-    tracks = pred["tracks"].reshape(s, h * w, 3).astype(np.float64)
-    vm = von_mises_video(tracks, labels, gt_tracks=gt_filled, valid=np.broadcast_to(valid0, (s, h * w)),
-                         image_hw=(h, w))
-
-    rng = np.random.default_rng(seed)
-    cand = np.flatnonzero(valid0)
-    idx = np.sort(rng.choice(cand, min(num_tracks, cand.size), replace=False))
-    gt_cam = world_to_camera(gt[:, idx], sample["cam2world"].astype(np.float64))
-    pr_cam = world_to_camera(tracks[:, idx], pred["cam2world"].astype(np.float64))
-    gt_vis = visibility(gt_cam, sample["depth"].astype(np.float64), sample["intrinsics"].astype(np.float64),
-                        occlusion_tolerance)
-    gt_vis[0] = True  # the queries: frame-0 pixels, visible by construction
-    pr_vis = visibility(pr_cam, pred["depth"].astype(np.float64), pred["intrinsics"].astype(np.float64),
-                        occlusion_tolerance)
-    k0 = sample["intrinsics"][0]
-    intr = metric_intrinsics([k0[0, 0], k0[1, 1], k0[0, 2], k0[1, 2]], (h, w))
-    queries = np.stack([np.zeros(idx.size), idx // w, idx % w], axis=1).astype(np.float64)
-    tv = tapvid3d(~gt_vis, gt_cam, ~pr_vis, pr_cam, intr, scaling=scaling, query_points=queries, order="t n")
-    wt = worldtrack(gt[:, idx], tracks[:, idx], alignment="global", num_frames=None)
-    dep = video_depth(pred["depth"], sample["depth"], alignment="median")
-    pose = pose_auc(pred["cam2world"], sample["cam2world"]) if s > 1 else {}
-    return {
-        "key": sample.get("__key__"), "frames": int(s), "tracks": int(idx.size),
-        "vm": vm,
-        "tapvid3d": {k: float(v) for k, v in tv.items()},
-        "worldtrack": {k: wt[k] for k in ("epe", "apd", "epe_dynamic", "apd_dynamic", "num_dynamic", "scale", "label")},
-        "depth": {k: dep[k] for k in ("abs_rel", "delta_1")},
-        "pose": {k: pose[k] for k in ("auc@3", "auc@30")} if pose else {},
-    }
-
-
-def _mean(rows, section, key):
-    vals = [r[section][key] for r in rows if key in r[section] and np.isfinite(r[section][key])]
-    return float(np.mean(vals)) if vals else float("nan")
-
-
-def aggregate(rows: list[dict]) -> dict:
-    vm = aggregate_von_mises([r["vm"] for r in rows])
-    out = {"videos": len(rows), "vm": {k: v["value"] for k, v in vm.items()},
-           "vm_detail": vm,
-           "average_jaccard": _mean(rows, "tapvid3d", "average_jaccard"),
-           "average_pts_within_thresh": _mean(rows, "tapvid3d", "average_pts_within_thresh"),
-           "occlusion_accuracy": _mean(rows, "tapvid3d", "occlusion_accuracy"),
-           "epe": _mean(rows, "worldtrack", "epe"), "apd_3d": _mean(rows, "worldtrack", "apd"),
-           "epe_dynamic": _mean(rows, "worldtrack", "epe_dynamic"),
-           "abs_rel": _mean(rows, "depth", "abs_rel"), "delta_1": _mean(rows, "depth", "delta_1"),
-           "auc@3": _mean(rows, "pose", "auc@3"), "auc@30": _mean(rows, "pose", "auc@30")}
-    return out
-
-
-def _f(x, digits=4, scale=1.0):
-    return "N/A" if x is None or not np.isfinite(x) else f"{x * scale:.{digits}f}"
-
-
-def markdown(results: dict, title: str) -> str:
-    """Tables laid out like the paper's Table 4 (+ tracking/depth/pose details)."""
-    lines = [f"# {title}", "",
-             f"{results['videos']} videos, {results['config_summary']}", "",
-             "## Entity deformation and dense tracking (Table 4 layout)", "",
-             "| Model | VM^fg dynamic (↓) raw / edge-filtered | VM^bg dynamic (↓) | VM^fg initial (↓) | AJ (↑) | APD (↑) |",
-             "|---|---|---|---|---|---|"]
-    for name, agg in results["rows"].items():
-        vm = agg["vm"]
-        lines.append(f"| {name} | {_f(vm.get('fg_dynamic'))} / {_f(vm.get('fg_dynamic_edge_filtered'))} "
-                     f"| {_f(vm.get('bg_dynamic'))} | {_f(vm.get('fg_initial'))} "
-                     f"| {_f(agg['average_jaccard'], 2, 100)} | {_f(agg['average_pts_within_thresh'], 2, 100)} |")
-    gt = results["rows"][next(iter(results["rows"]))]["vm"]
-    notes = []
-    for name, agg in results["rows"].items():
-        d = agg["vm_detail"]
-        notes.append(f"{name}: " + ", ".join(f"{k} {d[k]['segments']} scored / {d[k]['skipped']} skipped"
-                                             for k in VM_KEYS if k in d))
-    lines.append(f"| ground truth (noise floor) | {_f(gt.get('fg_dynamic_gt'))} / N/A | {_f(gt.get('bg_dynamic_gt'))} "
-                 "| 0 | 100.00 | 100.00 |")
-    lines += ["", "VM segments (skipped = fewer than 4 points or reference points not spanning 3D, "
-              "e.g. a flat predicted depth): " + "; ".join(notes) + "."]
-    lines += ["", "## Tracking, depth and pose", "",
-              "| Model | OA (↑) | EPE (↓) | EPE dyn (↓) | APD_3D (↑) | AbsRel (↓) | δ<1.25 (↑) | AUC@3 (↑) | AUC@30 (↑) |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    for name, agg in results["rows"].items():
-        lines.append(f"| {name} | {_f(agg['occlusion_accuracy'], 2, 100)} | {_f(agg['epe'])} | {_f(agg['epe_dynamic'])} "
-                     f"| {_f(agg['apd_3d'], 2, 100)} | {_f(agg['abs_rel'])} | {_f(agg['delta_1'], 2, 100)} "
-                     f"| {_f(agg['auc@3'], 2, 100)} | {_f(agg['auc@30'], 2, 100)} |")
-    lines += ["", "VM: von Mises equivalent Green-Lagrange strain (paper App. A; choices in train/metrics/deformation.py). "
-              "AJ / APD / OA: TAPVid-3D (3D-AJ, APD, occlusion accuracy; %), depth-test visibility. EPE / APD_3D: "
-              "WorldTrack with global median scale. Depth: median-aligned per video. AUC in %.", ""]
-    if results.get("random_weights"):
-        lines.insert(1, "\n**RANDOM WEIGHTS (ckpt=none): these numbers are meaningless, smoke test only.**\n")
-    return "\n".join(lines)
+from .benchmarks.kubric_rigid import VM_KEYS, aggregate, markdown, predict_arrays, score_video  # noqa: F401 (API)
+from .benchmarks.tracks import depth_test_visibility as visibility  # noqa: F401 (the former name)
 
 
 def evaluate(cfg: dict) -> dict:
-    from model import dense_motion
     from model.predict import load_model, resolve_device
+
+    from .benchmarks.inference import Inference
 
     t0 = time.perf_counter()
     data = cfg["data"]
@@ -184,6 +79,7 @@ def evaluate(cfg: dict) -> dict:
         raise SystemExit(f"no shards (.tar) found at {data}")
     device = resolve_device(cfg["device"])
     model, ckpt_info = load_model(cfg["ckpt"], cfg["model"], device, int(cfg["seed"]))
+    infer = Inference(model, device, ckpt_info)
     g = cfg["grouping"]
     rows = {"model": []}
     if g["enabled"]:
@@ -198,25 +94,15 @@ def evaluate(cfg: dict) -> dict:
         s = sample["depth"].shape[0] if cfg["frames"] is None else min(int(cfg["frames"]), sample["depth"].shape[0])
         for k in ("rgb", "depth", "intrinsics", "cam2world", "instance_se3"):
             sample[k] = sample[k][:s]
-        images = torch.from_numpy(sample["rgb"]).to(device).permute(0, 3, 1, 2).float().div(255)[None]
-        with torch.inference_mode():
-            out = model(images)
-        base = {k: out[k][0].float().cpu().numpy() for k in ("depth", "cam2world", "intrinsics", "tracks")}
+        arrays = predict_arrays(infer, sample, g if g["enabled"] else None, int(cfg["seed"]))
+        base = {k: arrays[k] for k in ("depth", "cam2world", "intrinsics", "tracks")}
         kw = dict(num_tracks=int(cfg["num_tracks"]), occlusion_tolerance=float(cfg["occlusion_tolerance"]),
                   scaling=cfg["scaling"], seed=int(cfg["seed"]))
         rows["model"].append(score_video(base, sample, **kw))
         if g["enabled"]:
-            from model.grouping import adaptive_grouping
-
-            res = adaptive_grouping(out.weights, eps=g["eps"], min_samples=g["min_samples"],
-                                    min_cluster_size=g["min_cluster_size"], revert_threshold=g["revert_threshold"],
-                                    backend=g["backend"], fit_points=g["fit_points"], seed=int(cfg["seed"]))
-            with torch.inference_mode():
-                tr = dense_motion.tracks(res.weights, out.twists, out.points0,
-                                         recenter_compose=not model.cfg.official_inference)
-            row = score_video({**base, "tracks": tr[0].float().cpu().numpy()}, sample, **kw)
-            row["grouping"] = {"clusters": res.num_clusters[0], "noise_fraction": res.noise_fraction[0],
-                               "backend": res.backend}
+            row = score_video({**base, "tracks": arrays["tracks_adaptive"]}, sample, **kw)
+            row["grouping"] = {"clusters": int(arrays["grouping_clusters"]),
+                               "noise_fraction": float(arrays["grouping_noise_fraction"])}
             rows["model (adaptive)"].append(row)
         print(f"[{i}] {sample['__key__']}: VM^fg {rows['model'][-1]['vm']['fg_dynamic']['value']:.4f}, "
               f"AJ {rows['model'][-1]['tapvid3d']['average_jaccard']:.3f}", flush=True)
