@@ -451,6 +451,8 @@ def run_default(bench: Benchmark, ctx: RunContext) -> dict | None:
         "metrics": bench.aggregate(records) if records else {},
         "videos": {"expected": len(videos), "scored": len(records), "failed": failed, "per_subset": per_subset},
         "incomplete": incomplete,
+        "metrics_label": (f"INCOMPLETE: over the {len(records)} scored videos of {len(videos)}; not full-set numbers"
+                          if incomplete else f"full set: all {len(videos)} expected videos scored"),
         "checkpoint": ckpt,
         "predictions": str(pdir),
         "producer": producer,

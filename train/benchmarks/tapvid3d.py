@@ -85,6 +85,9 @@ class TapVid3D(Benchmark):
                 "frames": "all frames of each video",
                 "reference": "google-deepmind/tapnet tapvid3d/evaluation/evaluate_model.py @ c2cbab8",
                 "query_rule": "train/benchmarks/tracks.py (predictions written by ckpt=)",
+                **({"per_trajectory_note": "scored here; tapnet's evaluate_model.py raises on unbatched queries for "
+                    "per_trajectory and scores those videos as zeros (metrics.md §1.4)"}
+                   if "per_trajectory" in c["scalings"] else {}),
                 "predict": {"long_side": int(c["long_side"]), "occlusion_tolerance": float(c["occlusion_tolerance"])}}
 
     # -- ground truth
