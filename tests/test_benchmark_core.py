@@ -74,5 +74,9 @@ def test_neither_ckpt_nor_predictions_is_a_clear_error(release, tmp_path):
         evaluate.main(["benchmark=tapvid3d", f"benchmark.root={root}", f"out={tmp_path}"])
     with pytest.raises(SystemExit, match="unknown benchmark"):
         evaluate.main(["benchmark=nope", f"out={tmp_path}"])
+    with pytest.raises(SystemExit, match="no such folder"):
+        evaluate.main(_args(root, tmp_path / "out", tmp_path / "nowhere"))
+    with pytest.raises(SystemExit, match="not both"):
+        evaluate.main(_args(root, tmp_path / "out", tmp_path, "ckpt=none"))
     with pytest.raises(SystemExit, match="bad override"):
         evaluate.main(["benchmark=tapvid3d", "benchmark.no_such_switch=1", f"predictions={tmp_path}"])

@@ -403,6 +403,8 @@ def run_default(bench: Benchmark, ctx: RunContext) -> dict | None:
                          "predictions=<dir> (score stored predictions)")
     if ctx.ckpt is not None and ctx.predictions is not None:
         raise SystemExit("pass either ckpt= or predictions=, not both")
+    if ctx.predictions is not None and not Path(ctx.predictions).is_dir():
+        raise SystemExit(f"predictions={ctx.predictions}: no such folder")
     videos = bench.videos()
     ckpt = None
     predict_failures: dict[tuple[str, str], dict] = {}

@@ -35,7 +35,6 @@ maps each table row to its tracks array.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 
@@ -43,7 +42,7 @@ from pipeline import shards as shard_io
 from train.metrics import (aggregate_von_mises, metric_intrinsics, pose_auc, tapvid3d, video_depth, von_mises_video,
                            world_to_camera, worldtrack)
 
-from .core import BadInput, Benchmark, Video, check_array, fmt
+from .core import BadInput, Benchmark, Video, check_array
 from .tracks import depth_test_visibility
 
 VM_KEYS = ("fg_dynamic", "fg_dynamic_edge_filtered", "bg_dynamic", "fg_initial")
