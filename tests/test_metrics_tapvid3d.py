@@ -239,3 +239,22 @@ def test_batched_layout_recognised_by_shape_and_order_overrides():
         tapvid3d(occ, gt, occ, pred, INTR / 100, order="b n t")
     with pytest.raises(ValueError, match=r"\(b, n, t\)"):
         tapvid3d(occ[None, None], gt, occ, pred, INTR / 100)
+
+
+def test_float32_tracks_are_compared_in_float32_like_the_reference():
+    """The reference evaluator computes squared errors in the files' float32; near a threshold
+    that decides 'within'. Points placed on the 1-px bubble: the float32 fraction is scored, not
+    the float64 one (and the two differ here, so the test has teeth)."""
+    rng = np.random.default_rng(0)
+    n = 4000
+    gt = np.concatenate([rng.uniform(-50, 50, (1, n, 2)), np.full((1, n, 1), 256.0)], -1).astype(np.float32)
+    direction = rng.normal(size=(1, n, 3))
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    pred = (gt + direction * (1 + rng.normal(0, 3e-7, (1, n, 1)))).astype(np.float32)
+    occ = np.zeros((1, n), bool)
+    intr = np.array([256.0, 256.0, 128.0, 128.0])  # delta_1 = z / f = 1
+    res = tapvid3d(occ, gt, occ, pred, intr, scaling="none", order="t n")
+    want32 = np.mean(np.sum(np.square(pred - gt), -1) < 1.0)
+    want64 = np.mean(np.sum(np.square(pred.astype(np.float64) - gt.astype(np.float64)), -1) < 1.0)
+    assert want32 != want64
+    assert res["pts_within_1"] == want32

@@ -93,7 +93,7 @@ class TapVid3D(Benchmark):
     # -- ground truth
     def _gt(self, video: Video, decode_images: bool = False) -> dict:
         try:
-            return load_tapvid3d_npz(video.source, decode_images=decode_images,
+            return load_tapvid3d_npz(video.source, decode_images=decode_images, keep_dtype=True,
                                      allow_restricted_unpickle=bool(self.cfg["allow_restricted_unpickle"]))
         except FileNotFoundError:
             raise BadInput(f"missing ground truth {video.source}") from None

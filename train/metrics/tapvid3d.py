@@ -74,6 +74,13 @@ def _order_from_shape(occ_ndim: int, tracks_ndim: int) -> str:
                      f"got {occ_ndim} / {tracks_ndim} dims")
 
 
+def _floating(x) -> np.ndarray:
+    """Tracks in their own float dtype (float32 files are computed in float32, exactly as the
+    reference evaluator does; anything else as float64)."""
+    a = as_numpy(x)
+    return a if a.dtype in (np.float32, np.float64) else a.astype(np.float64)
+
+
 def _norms(x: np.ndarray) -> np.ndarray:
     # The reference floors the squared norm at 1e-12 (norm >= 1e-6).
     return np.sqrt(np.maximum(1e-12, np.sum(np.square(x), axis=-1)))
@@ -153,8 +160,8 @@ def tapvid3d(
     batched = "b" in order.split()
     gt_occ = _to_bnt(as_numpy(gt_occluded).astype(bool), order, False)
     pr_occ = _to_bnt(as_numpy(pred_occluded).astype(bool), order, False)
-    gt_tr = _to_bnt(as_numpy(gt_tracks, np.float64), order, True)
-    pr_tr = _to_bnt(as_numpy(pred_tracks, np.float64), order, True)
+    gt_tr = _to_bnt(_floating(gt_tracks), order, True)
+    pr_tr = _to_bnt(_floating(pred_tracks), order, True)
     if not (gt_occ.shape == pr_occ.shape == gt_tr.shape[:-1] == pr_tr.shape[:-1]):
         raise ValueError("gt/pred occlusion and track shapes disagree")
     b, n, t = gt_occ.shape
@@ -187,8 +194,9 @@ def tapvid3d(
             gt_occ, gt_tr, pr_occ, pr_tr, weights = go[None], gtr[None], po[None], ptr[None], w[None]
     else:
         either = gt_occ | pr_occ
-        gn = np.where(either, np.nan, _norms(gt_tr))
-        pn = np.where(either, np.nan, _norms(pr_tr))
+        # norms in the tracks' dtype, medians in float64: the reference masks with a float64 NaN array
+        gn = np.where(either, np.nan, _norms(gt_tr).astype(np.float64))
+        pn = np.where(either, np.nan, _norms(pr_tr).astype(np.float64))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-occluded videos give NaN
             if scaling == "median":
@@ -201,9 +209,10 @@ def tapvid3d(
                     pn[bi, ni, qframe], axis=1
                 )
             else:  # none
-                scale = np.ones(b)
-        scale = scale[:, None, None, None]
-    pr_tr = pr_tr * scale
+                scale = None
+        scale = None if scale is None else scale[:, None, None, None]
+    if scale is not None:  # "none" leaves the prediction (and its dtype) untouched, as the reference
+        pr_tr = pr_tr * scale
 
     axes = (2,) if trackwise else (1, 2)
     visible = ~gt_occ
@@ -310,7 +319,8 @@ def _decode_jpeg(data: bytes) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def load_tapvid3d_npz(path, decode_images: bool = False, allow_restricted_unpickle: bool = False) -> dict:
+def load_tapvid3d_npz(path, decode_images: bool = False, allow_restricted_unpickle: bool = False,
+                      keep_dtype: bool = False) -> dict:
     """Read a released TAPVid-3D ``.npz`` (never with ``allow_pickle=True``).
 
     The generation scripts save ``images_jpeg_bytes`` as a list of ``bytes``, which numpy stores
@@ -320,7 +330,8 @@ def load_tapvid3d_npz(path, decode_images: bool = False, allow_restricted_unpick
     parses it with an unpickler that can only rebuild numpy arrays (no other callable is ever
     resolved) and checks every element is ``bytes``.
 
-    Returns a dict: ``tracks_XYZ`` (T, N, 3) float64 in per-frame camera coordinates,
+    Returns a dict: ``tracks_XYZ`` (T, N, 3) float64 (``keep_dtype``: as stored, which the
+    reference evaluator scores in) in per-frame camera coordinates,
     ``visibility`` (T, N) bool, ``queries_xyt`` (N, 3), ``fx_fy_cx_cy`` (4,),
     ``extrinsics_w2c`` (T, 4, 4) or None, ``image_hw`` (H, W) from the first frame, and
     ``images`` (T, H, W, 3) RGB uint8 when ``decode_images``.
@@ -331,7 +342,7 @@ def load_tapvid3d_npz(path, decode_images: bool = False, allow_restricted_unpick
             if required not in keys:
                 raise KeyError(f"{path}: missing {required!r} (has {sorted(keys)})")
         out = {
-            "tracks_XYZ": z["tracks_XYZ"].astype(np.float64),
+            "tracks_XYZ": z["tracks_XYZ"] if keep_dtype else z["tracks_XYZ"].astype(np.float64),
             "visibility": z["visibility"].astype(bool),
             "queries_xyt": z["queries_xyt"].astype(np.float64),
             "fx_fy_cx_cy": z["fx_fy_cx_cy"].astype(np.float64),
