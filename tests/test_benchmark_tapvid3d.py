@@ -86,27 +86,38 @@ def test_noised_ground_truth_scores_what_the_metric_functions_give(tmp_path):
     assert res2["metrics"] == res["metrics"]
 
 
-def _hand_case(path, pred_dir, offset):
+def _hand_case(path, pred_dir, offset, z=256.0, pred_vis=(True, True), gt_vis=(True, True)):
     """metrics.md §1.8 setup: T=2, N=1, intrinsics (256, 256, 128, 128) on a 256 x 256 video (so
-    the 256 rescale is 1), GT points (0, 0, 256), (10, 0, 256)."""
+    the 256 rescale is 1), GT points (0, 0, z), (10, 0, z)."""
     import cv2
 
     jpeg = cv2.imencode(".jpg", np.zeros((256, 256, 3), np.uint8))[1].tobytes()
-    gt = np.array([[[0.0, 0, 256]], [[10.0, 0, 256]]])
+    gt = np.array([[[0.0, 0, z]], [[10.0, 0, z]]])
     path.parent.mkdir(parents=True)
     np.savez(path, images_jpeg_bytes=[jpeg, jpeg], queries_xyt=np.array([[128.0, 128.0, 0.0]]), tracks_XYZ=gt,
-             visibility=np.ones((2, 1), bool), fx_fy_cx_cy=np.array([256.0, 256, 128, 128]))
+             visibility=np.array(gt_vis)[:, None], fx_fy_cx_cy=np.array([256.0, 256, 128, 128]))
     (pred_dir / path.parent.name).mkdir(parents=True)
-    np.savez(pred_dir / path.parent.name / path.name, tracks_XYZ=gt + offset, visibility=np.ones((2, 1), bool))
+    np.savez(pred_dir / path.parent.name / path.name, tracks_XYZ=gt + offset, visibility=np.array(pred_vis)[:, None])
 
 
-def test_hand_checked_case_end_to_end(tmp_path):
-    _hand_case(tmp_path / "gt" / "adt" / "v.npz", tmp_path / "pred", np.array([3.0, 0, 0]))
+@pytest.mark.parametrize("case, kw, switches, want", [
+    # T2: error 3 against delta = {1, 2, 4, 8, 16}: within for k = 4, 8, 16 only
+    ("T2", dict(offset=[3.0, 0, 0]), [], dict(average_pts_within_thresh=0.6, average_jaccard=0.6, occlusion_accuracy=1.0)),
+    # T3: a false positive visibility halves every Jaccard, OA 0.5, APD untouched
+    ("T3", dict(offset=[0.0, 0, 0], gt_vis=(True, False)), [],
+     dict(average_pts_within_thresh=1.0, average_jaccard=0.5, occlusion_accuracy=0.5)),
+    # T4: z = 512 doubles delta: within for k = 2..16
+    ("T4", dict(offset=[3.0, 0, 0], z=512.0), [], dict(average_pts_within_thresh=0.8, average_jaccard=0.8)),
+    # T6: fixed metric bubbles, error 0.05 m: within 0.16, 0.64, 2.56
+    ("T6", dict(offset=[0.05, 0, 0]), ["benchmark.fixed_metric_threshold=true"], dict(average_pts_within_thresh=0.6)),
+])
+def test_hand_checked_cases_end_to_end(tmp_path, case, kw, switches, want):
+    _hand_case(tmp_path / "gt" / "adt" / "v.npz", tmp_path / "pred", **{**kw, "offset": np.array(kw["offset"])})
     res = evaluate.main(_args(tmp_path / "gt", tmp_path / "out", f"predictions={tmp_path / 'pred'}",
-                              "benchmark.subsets=[adt]", "benchmark.scalings=[none]"))
-    m = res["metrics"]["none"]["adt"]  # T2: error 3 px-equivalents, within k = 4, 8, 16 only
-    assert m["average_pts_within_thresh"] == pytest.approx(0.6) and m["average_jaccard"] == pytest.approx(0.6)
-    assert m["occlusion_accuracy"] == 1.0 and m["pts_within_2"] == 0.0 and m["pts_within_4"] == 1.0
+                              "benchmark.subsets=[adt]", "benchmark.scalings=[none]", *switches))
+    m = res["metrics"]["none"]["adt"]
+    for k, v in want.items():
+        assert m[k] == pytest.approx(v), (case, k)
     assert res["metrics"]["none"]["average"] == m
 
 
