@@ -135,19 +135,27 @@ def test_bad_inputs_are_reported_per_video(tmp_path):
     (root / "drivetrack" / "d1.npz").write_bytes(data[: len(data) // 2])  # truncated ground truth
     (root / "pstudio" / "p0.npz").unlink()  # missing ground truth (its prediction is there)
     (pred / "adt" / "a0.npz").write_bytes(b"not a zip")  # unreadable prediction
-    files = "{" + ",".join(f"{k}:[{','.join(v)}]" for k, v in NAMES.items()) + "}"  # the expected set
+    g = write_video(root / "adt" / "jpeg.npz", seed=9)  # undecodable video frames
+    with np.load(root / "adt" / "jpeg.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["images_jpeg_bytes"] = np.array([b"\xff\xd8 not a jpeg"] * 6)
+    np.savez(root / "adt" / "jpeg.npz", **arrays)
+    np.savez(pred / "adt" / "jpeg.npz", tracks_XYZ=g["tracks_XYZ"], visibility=g["visibility"])
+    names = {**NAMES, "adt": NAMES["adt"] + ["jpeg.npz"]}
+    files = "{" + ",".join(f"{k}:[{','.join(v)}]" for k, v in names.items()) + "}"  # the expected set
     proc = subprocess.run([sys.executable, "-m", "train.evaluate",
                            *_args(root, tmp_path / "out", f"predictions={pred}", f"benchmark.files={files}")],
                           cwd=REPO, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
     assert proc.returncode == 1
     res = json.loads((tmp_path / "out" / "results.json").read_text())
-    assert res["incomplete"] and res["videos"]["scored"] == 0 and res["videos"]["expected"] == 5
+    assert res["incomplete"] and res["videos"]["scored"] == 0 and res["videos"]["expected"] == 6
     reasons = {(f["subset"], f["name"]): f["reason"] for f in res["videos"]["failed"]}
     assert "unreadable prediction" in reasons[("adt", "a0")]
     assert "tracks_XYZ has shape (6, 5, 3), expected (6, 20, 3)" in reasons[("adt", "a1")]
     assert "NaN/inf" in reasons[("drivetrack", "d0")]
     assert "unreadable ground truth" in reasons[("drivetrack", "d1")]
     assert "missing ground truth" in reasons[("pstudio", "p0")]
+    assert "undecodable JPEG" in reasons[("adt", "jpeg")]
     for key in reasons:
         assert f"FAILED {key[0]}/{key[1]}" in proc.stderr
     assert res["metrics"] == {}
@@ -240,3 +248,34 @@ def test_query_rule_on_a_known_motion():
     cam, vis = answer_queries(pred, q, tol=0.03)
     assert cam[:, 0] == pytest.approx(tracks[:, 2, 3] - np.array([[0.1 * t, 0, 0] for t in range(s)]))
     assert vis.shape == (3, 3) and vis[2, 2] and vis[0, 0]
+
+
+def test_checkpoint_hash_and_a_video_that_cannot_be_predicted(tmp_path):
+    import hashlib
+
+    import torch
+
+    from model import build_model
+    from model import checkpoint as ckpt_io
+
+    torch.manual_seed(0)
+    ckpt = tmp_path / "tiny.safetensors"
+    ckpt_io.save(build_model("tiny"), ckpt)
+    root = tmp_path / "gt"
+    write_release(root, {"adt": ["a0.npz"]})
+    out = tmp_path / "out"
+    args = _args(root, out, f"ckpt={ckpt}", "device=cpu", "benchmark.long_side=28", "benchmark.subsets=[adt]",
+                 "benchmark.files={adt:[a0.npz,gone.npz]}")
+    res = evaluate.main(args)
+    assert res["checkpoint"]["sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    assert res["checkpoint"]["path"] == str(ckpt) and res["producer"]["checkpoint"] == res["checkpoint"]
+    assert res["incomplete"] and res["videos"]["scored"] == 1
+    (fail,) = res["videos"]["failed"]
+    assert fail["name"] == "gone" and fail["stage"] == "predict" and "missing ground truth" in fail["reason"]
+    assert "sha256 " + res["checkpoint"]["sha256"] in (out / "results.md").read_text()
+    # predictions of another checkpoint in out/ are not mixed with this one's
+    other = tmp_path / "other.safetensors"
+    torch.manual_seed(1)
+    ckpt_io.save(build_model("tiny"), other)
+    with pytest.raises(SystemExit, match="another checkpoint"):
+        evaluate.main([a if not a.startswith("ckpt=") else f"ckpt={other}" for a in args])
