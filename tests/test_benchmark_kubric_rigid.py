@@ -135,6 +135,8 @@ def test_predict_half_writes_both_rows(shard_dir, tmp_path):
     arrays = load_npz(f)
     assert arrays["tracks"].shape == arrays["tracks_adaptive"].shape == (FRAMES, 112, 112, 3)
     assert arrays["cam2world"].shape == (FRAMES, 4, 4) and int(arrays["grouping_clusters"]) >= 1
+    line = json.loads((tmp_path / "out" / "per_video.jsonl").read_text().splitlines()[0])
+    assert line["grouping"]["backend"].startswith("sklearn") and line["status"] == "scored"
 
 
 def test_wrong_shape_prediction_is_reported(shard_dir, tmp_path):

@@ -102,7 +102,8 @@ def evaluate(cfg: dict) -> dict:
         if g["enabled"]:
             row = score_video({**base, "tracks": arrays["tracks_adaptive"]}, sample, **kw)
             row["grouping"] = {"clusters": int(arrays["grouping_clusters"]),
-                               "noise_fraction": float(arrays["grouping_noise_fraction"])}
+                               "noise_fraction": float(arrays["grouping_noise_fraction"]),
+                               "backend": str(arrays["grouping_backend"])}
             rows["model (adaptive)"].append(row)
         print(f"[{i}] {sample['__key__']}: VM^fg {rows['model'][-1]['vm']['fg_dynamic']['value']:.4f}, "
               f"AJ {rows['model'][-1]['tapvid3d']['average_jaccard']:.3f}", flush=True)

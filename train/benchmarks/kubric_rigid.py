@@ -231,6 +231,7 @@ def predict_arrays(model, sample: dict, grouping: dict | None, seed: int = 0) ->
         arrays["tracks_adaptive"] = tr[0].float().cpu().numpy()
         arrays["grouping_clusters"] = np.int64(res.num_clusters[0])
         arrays["grouping_noise_fraction"] = np.float64(res.noise_fraction[0])
+        arrays["grouping_backend"] = np.array(str(res.backend))  # a '<U' array: no pickle
     return arrays
 
 
@@ -349,7 +350,9 @@ class KubricRigid(Benchmark):
         for row, key in self.cfg["rows"].items():
             if key in arrays:
                 rows[row] = score_video({**{k: arrays[k] for k in PRED_KEYS}, "tracks": arrays[key]}, sample, **kw)
-        extra = {k: arrays[k].item() for k in ("grouping_clusters", "grouping_noise_fraction") if k in arrays}
+        extra = {k.removeprefix("grouping_"): arrays[k].item()
+                 for k in ("grouping_clusters", "grouping_noise_fraction", "grouping_backend")
+                 if k in arrays}
         return {"rows": rows, **({"grouping": extra} if extra else {})}
 
     def aggregate(self, records: list[dict]) -> dict:
