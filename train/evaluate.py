@@ -35,7 +35,9 @@ runs on the RGB in [0, 1] (eval mode, P0 = predicted frame-0 points) and is scor
   visible at t when it projects inside the image in front of the camera and its depth is at most
   ``(1 + occlusion_tolerance)`` times the depth map there (GT depth for GT, predicted depth for
   the prediction). Intrinsics at 256 px short side (``metric_intrinsics``).
-* **Track EPE / APD_3D** (``worldtrack``, global median-scale alignment, all frames).
+* **Track EPE / APD_3D** (``worldtrack``, global median-scale alignment, all frames; EPE dyn is the
+  mean over videos with moving tracks). Not comparable with the WorldTrack table
+  (``benchmark=worldtrack``: first 64 frames, queries visible in frame 0, St4RTrack's divisor).
 * **Depth** AbsRel, delta<1.25 (``video_depth``, per-sequence median alignment).
 * **Pose** AUC@3 / AUC@30 (``pose_auc``).
 

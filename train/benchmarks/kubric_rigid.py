@@ -191,8 +191,9 @@ def details(rows: dict) -> list[str]:
                      f"| {_f(agg['auc@3'], 2, 100)} | {_f(agg['auc@30'], 2, 100)} |")
     lines += ["", "VM: von Mises equivalent Green-Lagrange strain (paper App. A; choices in train/metrics/deformation.py). "
               "AJ / APD / OA: TAPVid-3D (3D-AJ, APD, occlusion accuracy; %), depth-test visibility. EPE / APD_3D: "
-              "WorldTrack with global median scale over all frames (not St4RTrack's 64-frame protocol). "
-              "Depth: median-aligned per video. AUC in %.", ""]
+              "WorldTrack metrics with global median scale over all frames of the clip, EPE dyn averaged over the videos "
+              "with moving tracks: not the WorldTrack benchmark's protocol (64 frames, St4RTrack divisor: "
+              "benchmark=worldtrack). Depth: median-aligned per video. AUC in %.", ""]
     return lines
 
 
