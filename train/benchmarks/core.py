@@ -320,9 +320,9 @@ def checkpoint_info(ckpt) -> dict | None:
     return {"path": str(path), "sha256": sha256_file(path), "random_weights": False}
 
 
-def predict_half(bench: Benchmark, ctx: RunContext, ckpt: dict) -> list[dict]:
+def predict_half(bench: Benchmark, ctx: RunContext, ckpt: dict, videos: list[Video] | None = None) -> list[dict]:
     """Predict this rank's videos that have no file yet; returns this rank's failures."""
-    videos = bench.videos()
+    videos = bench.videos() if videos is None else videos
     pdir = ctx.prediction_dir
     producer = {"checkpoint": ckpt, "benchmark": bench.name, "protocol": bench.protocol(), "commit": project_commit()}
     prod_file = pdir / PRODUCER_FILE
@@ -410,7 +410,7 @@ def run_default(bench: Benchmark, ctx: RunContext) -> dict | None:
     predict_failures: dict[tuple[str, str], dict] = {}
     if ctx.ckpt is not None:
         ckpt = checkpoint_info(ctx.ckpt)
-        predict_half(bench, ctx, ckpt)
+        predict_half(bench, ctx, ckpt, videos)
         _barrier(ctx)
         if ctx.rank != 0:
             return None
