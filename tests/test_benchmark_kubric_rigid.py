@@ -72,8 +72,8 @@ def test_oracle_scores_the_floor_and_foreground_scale_undoes_a_scaled_world(shar
     row = res["metrics"]["fg_median"]["SM4RT"]
     assert set(res["metrics"]["fg_median"]) == {"SM4RT"}  # no tracks_adaptive in these files
     assert row["average_jaccard"] == pytest.approx(1.0) and row["average_pts_within_thresh"] == pytest.approx(1.0)
-    assert row["vm"]["fg_dynamic"] == pytest.approx(row["vm"]["fg_dynamic_gt"], abs=1e-6)  # float32 files
-    assert row["vm"]["fg_initial"] < 1e-6 and row["videos"] == 3
+    assert row["fg_dynamic"] == pytest.approx(row["fg_dynamic_gt"], abs=1e-6)  # float32 files
+    assert row["fg_initial"] < 1e-6 and row["videos"] == 3 and row["vm_detail"]["fg_dynamic"]["segments"] > 0
     scaled = evaluate.main(_args(shard_dir, tmp_path / "o2", f"predictions={tmp_path / 'scaled'}"))
     assert scaled["metrics"]["fg_median"]["SM4RT"]["average_jaccard"] == pytest.approx(1.0)
     unaligned = evaluate.main(_args(shard_dir, tmp_path / "o3", f"predictions={tmp_path / 'scaled'}",
@@ -105,7 +105,8 @@ def test_noised_predictions_score_what_the_metric_functions_give(shard_dir, tmp_
             for v in bench.videos():
                 p = load_npz(tmp_path / "pred" / bench.prediction_path(v))
                 per.append(kr.score_video({**p, "tracks": p[key]}, bench.sample(v), num_tracks=300, scaling=alignment))
-            want = json.loads(json.dumps(kr.aggregate(per)))
+            agg = kr.aggregate(per)
+            want = json.loads(json.dumps({**agg.pop("vm"), **agg}))
             got = json.loads((tmp_path / alignment / "results.json").read_text())["metrics"][alignment][row]
             assert got == want
         assert 0.0 < res["metrics"][alignment]["SM4RT"]["average_jaccard"] < 1.0

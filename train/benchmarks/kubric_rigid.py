@@ -156,11 +156,12 @@ def table4(rows: dict, paper: dict | None = None, alignment_label: str = "") -> 
     lines = ["| Model | VM^fg dynamic (↓) raw / edge-filtered | VM^bg dynamic (↓) | VM^fg initial (↓) | AJ (↑) | APD (↑) |",
              "|---|---|---|---|---|---|"]
     for name, agg in rows.items():
-        vm = agg["vm"]
+        vm = agg.get("vm", agg)  # nested (shard evaluation) or flat (benchmark results)
         lines.append(f"| {name}{alignment_label} | {_f(vm.get('fg_dynamic'))} / {_f(vm.get('fg_dynamic_edge_filtered'))} "
                      f"| {_f(vm.get('bg_dynamic'))} | {_f(vm.get('fg_initial'))} "
                      f"| {_f(agg['average_jaccard'], 2, 100)} | {_f(agg['average_pts_within_thresh'], 2, 100)} |")
-    gt = rows[next(iter(rows))]["vm"]
+    first = rows[next(iter(rows))]
+    gt = first.get("vm", first)
     lines.append(f"| ground truth (noise floor) | {_f(gt.get('fg_dynamic_gt'))} / N/A | {_f(gt.get('bg_dynamic_gt'))} "
                  "| 0 | 100.00 | 100.00 |")
     for name, v in ((paper or {}).get("rows") or {}).items():
@@ -357,11 +358,15 @@ class KubricRigid(Benchmark):
         return {"rows": rows, **({"grouping": extra} if extra else {})}
 
     def aggregate(self, records: list[dict]) -> dict:
+        """``metrics[alignment][row][metric]``: the VM scores (``fg_dynamic``, ``fg_dynamic_edge_filtered``,
+        ``bg_dynamic``, ``fg_initial``, the GT floor ``fg_dynamic_gt`` / ``bg_dynamic_gt``), AJ / APD / OA
+        and the extras as numbers; ``vm_detail`` keeps the segment counts."""
         rows = {}
         for row in self.cfg["rows"]:
             per = [r["rows"][row] for r in records if row in r["rows"]]
             if per:
-                rows[row] = aggregate(per)
+                agg = aggregate(per)
+                rows[row] = {**agg.pop("vm"), **agg}
         return {str(self.cfg["alignment"]): rows}
 
     def table(self, results: dict) -> str:
