@@ -73,12 +73,13 @@ def test_noised_ground_truth_scores_what_the_metric_functions_give(tmp_path):
     res = evaluate.main(_args(root, tmp_path / "out", f"predictions={tmp_path / 'pred'}",
                               f"benchmark.scalings=[{','.join(scalings)}]"))
     for s in scalings:
-        per_source = {sub: [evaluate_tapvid3d_video(load_tapvid3d_npz(root / sub / n), *noisy[(sub, n)], scaling=s)
+        per_source = {sub: [evaluate_tapvid3d_video(load_tapvid3d_npz(root / sub / n, keep_dtype=True), *noisy[(sub, n)],
+                                                    scaling=s)
                             for n in names] for sub, names in NAMES.items()}
         want = aggregate_tapvid3d(per_source)
         for sub in NAMES:
-            assert res["metrics"][s][sub] == pytest.approx(want["per_source"][sub], abs=1e-12)
-        assert res["metrics"][s]["average"] == pytest.approx(want["mean"], abs=1e-12)
+            assert res["metrics"][s][sub] == want["per_source"][sub]
+        assert res["metrics"][s]["average"] == want["mean"]
     assert 0.05 < res["metrics"]["median"]["average"]["average_jaccard"] < 0.95  # not trivially 0 or 1
     # the result does not depend on the number of scoring processes
     res2 = evaluate.main(_args(root, tmp_path / "out2", f"predictions={tmp_path / 'pred'}",
