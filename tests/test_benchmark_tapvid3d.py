@@ -220,7 +220,12 @@ def test_two_ranks_give_the_results_of_one(tmp_path, monkeypatch):
                               env={**env, "WORLD_SIZE": "2", "RANK": str(r), "LOCAL_RANK": str(r),
                                    "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": port},
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for r in range(2)]
-    outs = [p.communicate(timeout=240) for p in procs]
+    try:
+        outs = [p.communicate(timeout=240) for p in procs]
+    finally:
+        for p in procs:  # a hung rank must not outlive the test
+            if p.poll() is None:
+                p.kill()
     assert [p.returncode for p in procs] == [0, 0], outs
     assert "[rank 0/2] 2 videos" in outs[0][0] and "[rank 1/2] 1 videos" in outs[1][0]
     a = json.loads((tmp_path / "one" / "results.json").read_text())
