@@ -65,6 +65,22 @@ def _to_bnt(x: np.ndarray, order: str, has_coord: bool) -> np.ndarray:
     return np.transpose(x, perm)
 
 
+def _order_from_shape(occ_ndim: int, tracks_ndim: int) -> str:
+    if (occ_ndim, tracks_ndim) == (2, 3):
+        return "n t"
+    if (occ_ndim, tracks_ndim) == (3, 4):
+        return "b n t"
+    raise ValueError(f"occlusion / tracks must be (n, t) / (n, t, 3) or (b, n, t) / (b, n, t, 3); "
+                     f"got {occ_ndim} / {tracks_ndim} dims")
+
+
+def _floating(x) -> np.ndarray:
+    """Tracks in their own float dtype (float32 files are computed in float32, exactly as the
+    reference evaluator does; anything else as float64)."""
+    a = as_numpy(x)
+    return a if a.dtype in (np.float32, np.float64) else a.astype(np.float64)
+
+
 def _norms(x: np.ndarray) -> np.ndarray:
     # The reference floors the squared norm at 1e-12 (norm >= 1e-6).
     return np.sqrt(np.maximum(1e-12, np.sum(np.square(x), axis=-1)))
@@ -113,7 +129,7 @@ def tapvid3d(
     query_points=None,
     fixed_metric_threshold: bool = False,
     *,
-    order: str = "n t",
+    order: str | None = None,
     trackwise: bool = False,
     local_neighborhood_thresh: float = 0.05,
 ) -> dict:
@@ -128,7 +144,9 @@ def tapvid3d(
       query_points: (n, 3) or (b, n, 3) as (t, y, x); needed by ``per_trajectory``,
         ``local_neighborhood`` and ``median_on_queries``.
       fixed_metric_threshold: use the fixed metric bubbles instead of depth-adaptive thresholds.
-      order: 'n t' (default), 't n', 'b n t' or 'b t n'.
+      order: 'n t', 't n', 'b n t' or 'b t n'; None (default) recognises the layout by shape:
+        2-dim occlusion / 3-dim tracks are one video 'n t', 3-dim / 4-dim a batch 'b n t'
+        (give ``order`` explicitly for the 't' first layouts).
       trackwise: sum over frames only (one value per track).
 
     Returns:
@@ -137,11 +155,13 @@ def tapvid3d(
     """
     if scaling not in SCALINGS:
         raise ValueError(f"unknown scaling {scaling!r}; choose from {SCALINGS}")
+    if order is None:
+        order = _order_from_shape(np.ndim(gt_occluded), np.ndim(gt_tracks))
     batched = "b" in order.split()
     gt_occ = _to_bnt(as_numpy(gt_occluded).astype(bool), order, False)
     pr_occ = _to_bnt(as_numpy(pred_occluded).astype(bool), order, False)
-    gt_tr = _to_bnt(as_numpy(gt_tracks, np.float64), order, True)
-    pr_tr = _to_bnt(as_numpy(pred_tracks, np.float64), order, True)
+    gt_tr = _to_bnt(_floating(gt_tracks), order, True)
+    pr_tr = _to_bnt(_floating(pred_tracks), order, True)
     if not (gt_occ.shape == pr_occ.shape == gt_tr.shape[:-1] == pr_tr.shape[:-1]):
         raise ValueError("gt/pred occlusion and track shapes disagree")
     b, n, t = gt_occ.shape
@@ -174,8 +194,9 @@ def tapvid3d(
             gt_occ, gt_tr, pr_occ, pr_tr, weights = go[None], gtr[None], po[None], ptr[None], w[None]
     else:
         either = gt_occ | pr_occ
-        gn = np.where(either, np.nan, _norms(gt_tr))
-        pn = np.where(either, np.nan, _norms(pr_tr))
+        # norms in the tracks' dtype, medians in float64: the reference masks with a float64 NaN array
+        gn = np.where(either, np.nan, _norms(gt_tr).astype(np.float64))
+        pn = np.where(either, np.nan, _norms(pr_tr).astype(np.float64))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-occluded videos give NaN
             if scaling == "median":
@@ -188,9 +209,10 @@ def tapvid3d(
                     pn[bi, ni, qframe], axis=1
                 )
             else:  # none
-                scale = np.ones(b)
-        scale = scale[:, None, None, None]
-    pr_tr = pr_tr * scale
+                scale = None
+        scale = None if scale is None else scale[:, None, None, None]
+    if scale is not None:  # "none" leaves the prediction (and its dtype) untouched, as the reference
+        pr_tr = pr_tr * scale
 
     axes = (2,) if trackwise else (1, 2)
     visible = ~gt_occ
@@ -297,7 +319,8 @@ def _decode_jpeg(data: bytes) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def load_tapvid3d_npz(path, decode_images: bool = False, allow_restricted_unpickle: bool = False) -> dict:
+def load_tapvid3d_npz(path, decode_images: bool = False, allow_restricted_unpickle: bool = False,
+                      keep_dtype: bool = False) -> dict:
     """Read a released TAPVid-3D ``.npz`` (never with ``allow_pickle=True``).
 
     The generation scripts save ``images_jpeg_bytes`` as a list of ``bytes``, which numpy stores
@@ -307,7 +330,8 @@ def load_tapvid3d_npz(path, decode_images: bool = False, allow_restricted_unpick
     parses it with an unpickler that can only rebuild numpy arrays (no other callable is ever
     resolved) and checks every element is ``bytes``.
 
-    Returns a dict: ``tracks_XYZ`` (T, N, 3) float64 in per-frame camera coordinates,
+    Returns a dict: ``tracks_XYZ`` (T, N, 3) float64 (``keep_dtype``: as stored, which the
+    reference evaluator scores in) in per-frame camera coordinates,
     ``visibility`` (T, N) bool, ``queries_xyt`` (N, 3), ``fx_fy_cx_cy`` (4,),
     ``extrinsics_w2c`` (T, 4, 4) or None, ``image_hw`` (H, W) from the first frame, and
     ``images`` (T, H, W, 3) RGB uint8 when ``decode_images``.
@@ -318,7 +342,7 @@ def load_tapvid3d_npz(path, decode_images: bool = False, allow_restricted_unpick
             if required not in keys:
                 raise KeyError(f"{path}: missing {required!r} (has {sorted(keys)})")
         out = {
-            "tracks_XYZ": z["tracks_XYZ"].astype(np.float64),
+            "tracks_XYZ": z["tracks_XYZ"] if keep_dtype else z["tracks_XYZ"].astype(np.float64),
             "visibility": z["visibility"].astype(bool),
             "queries_xyt": z["queries_xyt"].astype(np.float64),
             "fx_fy_cx_cy": z["fx_fy_cx_cy"].astype(np.float64),
