@@ -186,7 +186,7 @@ def worldtrack(
 
 
 def aggregate_worldtrack(per_sequence: Sequence[Mapping], st4rtrack_dynamic_epe: bool = True) -> dict:
-    """Mean over sequences with NaNs skipped.
+    """Mean over sequences with NaNs skipped (only NaNs, as St4RTrack's ``math.isnan`` tests).
 
     With ``st4rtrack_dynamic_epe`` (default, to match published tables) the dynamic EPE sum is
     divided by the number of sequences with a valid *all-points* EPE, as St4RTrack and 4RC do;
@@ -196,11 +196,11 @@ def aggregate_worldtrack(per_sequence: Sequence[Mapping], st4rtrack_dynamic_epe:
     out = {}
     for k in keys + [f"{k}_dynamic" for k in keys]:
         vals = np.array([float(s[k]) for s in per_sequence])
-        ok = np.isfinite(vals)
+        ok = ~np.isnan(vals)
         out[k] = float(vals[ok].mean()) if ok.any() else float("nan")
     if st4rtrack_dynamic_epe:
         dyn = np.array([float(s["epe_dynamic"]) for s in per_sequence])
-        n_valid_all = int(np.isfinite([float(s["epe"]) for s in per_sequence]).sum())
+        n_valid_all = int((~np.isnan([float(s["epe"]) for s in per_sequence])).sum())
         out["epe_dynamic"] = float(np.nansum(dyn) / n_valid_all) if n_valid_all else float("nan")
     out["num_sequences"] = len(per_sequence)
     return out
@@ -227,25 +227,46 @@ def worldtrack_gt_from_tapvid3d(tracks_xyz, visibility, extrinsics_w2c=None, num
     return world, query
 
 
-def sample_dense_tracks(dense_tracks, frame0_points_cam, intrinsics, gt_hw, rounding: str = "truncate"):
-    """Read predicted tracks for GT queries from a dense (t, h, w, 3) frame-0 pointmap track.
+def project_st4rtrack(points_cam, intrinsics) -> np.ndarray:
+    """(n, 2) pixel (u, v) as St4RTrack's ``project_points_to_video_frame``: x / (z + 1e-8) f + c."""
+    pts = as_numpy(points_cam, np.float64)
+    fx, fy, cx, cy = as_numpy(intrinsics, np.float64)
+    return np.stack([pts[:, 0] / (pts[:, 2] + 1e-8) * fx + cx, pts[:, 1] / (pts[:, 2] + 1e-8) * fy + cy], -1)
 
-    The GT frame-0 camera points are projected with the GT intrinsics, the pixel is rescaled to
-    the prediction's resolution and read without interpolation. ``rounding="truncate"`` is
-    St4RTrack's ``[t, int(v), int(u)]``; it picks the containing pixel for TAPVid-3D intrinsics
-    (half-pixel convention, cx = W/2). ``"round"`` picks the nearest pixel for intrinsics in the
-    project's convention (pixel centres at integers). Returns ((t, m, 3), (n,) in-bounds mask).
+
+def sample_dense_at_uv(dense_tracks, uv, gt_hw, rounding: str = "truncate"):
+    """Read (t, m, 3) tracks from a dense (t, h, w, 3) frame-0 pointmap track at GT pixels ``uv``.
+
+    ``uv`` (n, 2) is at the GT resolution ``gt_hw`` = (H, W); it is rescaled to the prediction's
+    as St4RTrack does (``uv * pred_size / gt_size``), out-of-bounds points are dropped and the
+    pixel is read without interpolation. ``rounding="truncate"`` is St4RTrack's
+    ``[t, int(v), int(u)]`` (the containing pixel for TAPVid-3D intrinsics, cx = W/2);
+    ``"round"`` picks the nearest pixel for intrinsics with pixel centres at integers.
+    Returns ((t, m, 3) float64, (n,) in-bounds mask).
     """
     if rounding not in ("truncate", "round"):
         raise ValueError("rounding must be 'truncate' or 'round'")
-    dense = as_numpy(dense_tracks, np.float64)
-    pts = as_numpy(frame0_points_cam, np.float64)
-    fx, fy, cx, cy = as_numpy(intrinsics, np.float64)
+    dense = as_numpy(dense_tracks)
+    uv = as_numpy(uv, np.float64)
     _, hp, wp, _ = dense.shape
     hg, wg = gt_hw
-    u = (fx * pts[:, 0] / pts[:, 2] + cx) * (wp / wg)
-    v = (fy * pts[:, 1] / pts[:, 2] + cy) * (hp / hg)
+    u, v = uv[:, 0] * wp / wg, uv[:, 1] * hp / hg  # St4RTrack's order of operations
+    keep = (u >= 0) & (u < wp) & (v >= 0) & (v < hp)  # St4RTrack's out-of-bounds filter
     if rounding == "round":
         u, v = np.floor(u + 0.5), np.floor(v + 0.5)
-    keep = (u >= 0) & (v >= 0) & (u < wp) & (v < hp) & (pts[:, 2] > 0)
-    return dense[:, v[keep].astype(int), u[keep].astype(int)], keep
+        keep &= (u < wp) & (v < hp)
+    return dense[:, v[keep].astype(int), u[keep].astype(int)].astype(np.float64), keep
+
+
+def sample_dense_tracks(dense_tracks, frame0_points_cam, intrinsics, gt_hw, rounding: str = "truncate"):
+    """Read predicted tracks for GT queries from a dense (t, h, w, 3) frame-0 pointmap track.
+
+    The GT frame-0 camera points are projected with the GT intrinsics (:func:`project_st4rtrack`)
+    and read by :func:`sample_dense_at_uv`; points behind the camera are dropped too.
+    Returns ((t, m, 3), (n,) in-bounds mask).
+    """
+    pts = as_numpy(frame0_points_cam, np.float64)
+    uv = project_st4rtrack(pts, intrinsics)
+    front = pts[:, 2] > 0
+    sampled, keep = sample_dense_at_uv(dense_tracks, np.where(front[:, None], uv, -1.0), gt_hw, rounding)
+    return sampled, keep

@@ -1,0 +1,163 @@
+"""WorldTrack benchmark: release reader, St4RTrack's eval_tapvid3d protocol, aggregation, bad input."""
+
+import numpy as np
+import pytest
+
+from tests.worldtrack_release import dense_oracle, make_scene, write_release_file
+from train.benchmarks import worldtrack as wt
+from train.metrics import aggregate_worldtrack, worldtrack
+
+ALIGNS = ("global", "sim3_closed", "per_traj")
+
+
+def test_reader_world_frame_queries_and_frames(tmp_path):
+    scene = make_scene(t=70, n=6)
+    scene["vis"][0, 4] = False  # not a query
+    scene["vis"][5:, 1] = False  # occluded later: still a query, all frames count
+    path = write_release_file(tmp_path / "po_mini" / "seq_0.npz", scene)
+    seq = wt.read_sequence(path, num_frames=64, decode_images=True)
+    assert seq.name == "seq_0" and seq.frames_in_file == 70 and seq.num_frames == 64
+    assert seq.query.tolist() == [True, True, True, True, False, True]
+    # world = the frame-0 camera, whatever world the file's extrinsics use
+    assert seq.tracks_world == pytest.approx(scene["world"][:64][:, seq.query], abs=1e-9)
+    assert seq.image_hw == (24, 32) and seq.images.shape == (64, 24, 32, 3)
+    x0 = scene["cam"][0, seq.query]
+    assert seq.query_uv[:, 0] == pytest.approx(30 * x0[:, 0] / x0[:, 2] + 16)
+    assert wt.read_sequence(path, num_frames=None).num_frames == 70
+
+
+def test_reader_pstudio_without_extrinsics_world_is_camera(tmp_path):
+    scene = make_scene(t=5, n=4, camera_motion=False)
+    path = write_release_file(tmp_path / "pstudio_mini" / "a.npz", scene, extrinsics=False,
+                              depth=False, queries=True)
+    seq = wt.read_sequence(path)
+    assert seq.num_frames == 5 and seq.tracks_world == pytest.approx(scene["cam"])
+
+
+def test_listing_is_natural_order_and_missing_subset_is_an_error(tmp_path):
+    scene = make_scene(t=3, n=2)
+    for name in ("s_10", "s_2", "s_1"):
+        write_release_file(tmp_path / "ds_mini" / f"{name}.npz", scene)
+    assert [p.stem for p in wt.list_sequences(tmp_path, "ds_mini")] == ["s_1", "s_2", "s_10"]
+    with pytest.raises(FileNotFoundError, match="adt_mini"):
+        wt.list_sequences(tmp_path, "adt_mini")
+
+
+@pytest.fixture
+def seq_scene(tmp_path):
+    scene = make_scene(t=8, n=7, moving=(0, 2, 5))
+    scene["vis"][0, 3] = False
+    return wt.read_sequence(write_release_file(tmp_path / "adt_mini" / "x.npz", scene)), scene
+
+
+def test_oracle_scores_perfectly_sparse_and_dense(seq_scene):
+    seq, scene = seq_scene
+    sparse = scene["world"].copy()
+    sparse[:, 3] = np.nan  # a non-query track: never read
+    for arrays in ({"tracks_world": sparse},
+                   {"pointmap_tracks_world": dense_oracle(scene, (48, 64), fill=np.nan)}):
+        rec = wt.score_sequence(seq, arrays, ALIGNS)
+        assert rec["scored_queries"] == 6 and rec["num_dynamic"] == 3
+        for a in ALIGNS:
+            m = rec["metrics"][a]
+            assert m["apd"] == 1.0 and m["apd_dynamic"] == 1.0, a
+            assert m["epe"] == pytest.approx(0, abs=1e-9) and m["epe_dynamic"] == pytest.approx(0, abs=1e-9)
+
+
+def test_noised_gt_scores_exactly_what_the_metric_functions_give(seq_scene):
+    seq, scene = seq_scene
+    rng = np.random.default_rng(1)
+    noisy = 0.7 * scene["world"] + rng.normal(scale=0.2, size=scene["world"].shape)
+    rec = wt.score_sequence(seq, {"tracks_world": noisy}, ALIGNS)
+    gt = scene["world"][:, seq.query]
+    for a in ALIGNS:
+        ref = worldtrack(gt, noisy[:, seq.query], alignment=a, num_frames=None, dynamic_alignment=a)
+        for k in wt.METRIC_KEYS:
+            assert rec["metrics"][a][k] == pytest.approx(ref[k], rel=1e-12, abs=1e-12), (a, k)
+    assert 0 < rec["metrics"]["global"]["apd"] < 1
+
+
+def test_first_64_frames_of_a_longer_prediction(tmp_path):
+    scene = make_scene(t=70, n=4)
+    seq = wt.read_sequence(write_release_file(tmp_path / "p.npz", scene))
+    pred = scene["world"].copy()
+    pred[64:] += 5.0  # frames past the protocol's 64: must not count
+    assert wt.score_sequence(seq, {"tracks_world": pred}, ("global",))["metrics"]["global"]["apd"] == 1.0
+
+
+def test_dense_out_of_bounds_queries_are_dropped_from_gt_and_prediction(tmp_path):
+    scene = make_scene(t=4, n=5)
+    scene["cam"][0, 1, 0] = 40.0  # projects far right of the image, still marked visible
+    seq = wt.read_sequence(write_release_file(tmp_path / "o.npz", scene))
+    rec = wt.score_sequence(seq, {"pointmap_tracks_world": dense_oracle(scene, (24, 32))}, ("global",))
+    assert rec["scored_queries"] == 4 and rec["dropped_out_of_bounds"] == 1
+
+
+def test_truncation_picks_the_containing_pixel(tmp_path):
+    scene = make_scene(t=2, n=1, pixels=[(10.8, 7.9)])  # nearest pixel would be (11, 8)
+    seq = wt.read_sequence(write_release_file(tmp_path / "t.npz", scene))
+    assert seq.query_uv[0] == pytest.approx([10.8, 7.9])
+    dense = np.zeros((2, 24, 32, 3))
+    dense[:, 7, 10] = scene["world"][:, 0]  # only the truncated pixel [int(v), int(u)] holds it
+    rec = wt.score_sequence(seq, {"pointmap_tracks_world": dense}, ("none",))
+    assert rec["metrics"]["none"]["epe"] == pytest.approx(0, abs=1e-9)
+
+
+def test_aggregation_divides_dynamic_epe_by_valid_all_epe_and_skips_empty_sequences():
+    def rec(subset, apd, epe, apd_d, epe_d):
+        m = {k: 1.0 for k in wt.METRIC_KEYS} | {"apd": apd, "epe": epe, "apd_dynamic": apd_d, "epe_dynamic": epe_d}
+        return {"subset": subset, "metrics": {"global": m}}
+    nan = float("nan")
+    records = [rec("adt_mini", 0.8, 0.2, 0.6, 0.3), rec("adt_mini", 0.4, 0.4, nan, nan),
+               rec("adt_mini", nan, nan, nan, nan),  # skipped: no frame-0 query
+               rec("ds_mini", 0.5, 0.1, 0.5, 0.1)]
+    out = wt.aggregate(records, ["adt_mini", "ds_mini"], ["global"])
+    adt = out["global"]["adt_mini"]
+    assert adt["apd"] == pytest.approx(0.6) and adt["epe"] == pytest.approx(0.3)
+    assert adt["apd_dynamic"] == pytest.approx(0.6)  # over the one sequence with dynamic tracks
+    assert adt["epe_dynamic"] == pytest.approx(0.15)  # 0.3 / 2 sequences with a valid all-EPE
+    assert adt["sequences_averaged"] == 2
+    assert out["global"]["average"]["apd"] == pytest.approx(0.55)
+    other = wt.aggregate(records, ["adt_mini"], ["global"], dynamic_epe_divisor="dynamic")
+    assert other["global"]["adt_mini"]["epe_dynamic"] == pytest.approx(0.3)
+    rows = [r["metrics"]["global"] for r in records[:3]]
+    assert adt["epe_dynamic"] == aggregate_worldtrack(rows)["epe_dynamic"]
+
+
+def test_sequence_without_frame0_queries_is_skipped(tmp_path):
+    scene = make_scene(t=3, n=3)
+    scene["vis"][0] = False
+    seq = wt.read_sequence(write_release_file(tmp_path / "e.npz", scene))
+    rec = wt.score_sequence(seq, {"tracks_world": scene["world"]}, ("global",))
+    assert "frame 0" in rec["skipped"] and np.isnan(rec["metrics"]["global"]["apd"])
+
+
+@pytest.mark.parametrize("arrays, reason", [
+    ({}, "exactly one of"),
+    ({"tracks_world": np.zeros((8, 7, 3)), "pointmap_tracks_world": np.zeros((8, 4, 4, 3))}, "exactly one of"),
+    ({"tracks_world": np.zeros((8, 7, 3), np.int32)}, "dtype"),
+    ({"tracks_world": np.zeros((8, 6, 3))}, "shape"),
+    ({"pointmap_tracks_world": np.zeros((8, 4, 3))}, "shape"),
+    ({"tracks_world": np.zeros((5, 7, 3))}, "frames"),
+    ({"tracks_world": np.full((8, 7, 3), np.inf)}, "NaN/inf"),
+])
+def test_bad_predictions_raise_with_the_reason(seq_scene, arrays, reason):
+    seq, _ = seq_scene
+    with pytest.raises(ValueError, match=reason):
+        wt.score_sequence(seq, arrays, ("global",))
+
+
+def test_bad_release_files_raise_with_the_reason(tmp_path):
+    scene = make_scene(t=3, n=2)
+    good = write_release_file(tmp_path / "g.npz", scene)
+    trunc = tmp_path / "trunc.npz"
+    trunc.write_bytes(good.read_bytes()[:200])
+    with pytest.raises(Exception):
+        wt.read_sequence(trunc)
+    np.savez(tmp_path / "nokey.npz", tracks_XYZ=scene["cam"])
+    with pytest.raises(KeyError, match="images_jpeg_bytes"):
+        wt.read_sequence(tmp_path / "nokey.npz")
+    np.savez(tmp_path / "badjpeg.npz", images_jpeg_bytes=[b"notajpeg"] * 3, tracks_XYZ=scene["cam"],
+             fx_fy_cx_cy=scene["intr"], visibility=scene["vis"])
+    with pytest.raises(ValueError, match="undecodable"):
+        wt.read_sequence(tmp_path / "badjpeg.npz")
