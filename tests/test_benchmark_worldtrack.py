@@ -161,3 +161,90 @@ def test_bad_release_files_raise_with_the_reason(tmp_path):
              fx_fy_cx_cy=scene["intr"], visibility=scene["vis"])
     with pytest.raises(ValueError, match="undecodable"):
         wt.read_sequence(tmp_path / "badjpeg.npz")
+
+
+# ----------------------------------------------------------------------------- through the command
+
+import json  # noqa: E402
+
+from train import evaluate  # noqa: E402
+from train.benchmarks import core  # noqa: E402
+
+
+def _w5_scene(t=4):
+    """metrics.md W5: GT at z = 1 and 3 (static), prediction GT + (0, 0, 1): global s = 2/3,
+    both errors 1/3 -> APD = 0.5 (within 0.5 and 1.0 m only), EPE = 1/3; no dynamic track."""
+    world = np.repeat(np.array([[[0.0, 0.0, 1.0], [0.0, 0.0, 3.0]]]), t, axis=0)
+    return {"world": world, "cam": world.copy(), "intr": np.array([30.0, 30.0, 16.0, 12.0]),
+            "vis": np.ones((t, 2), bool), "hw": (24, 32), "w2c_file": np.tile(np.eye(4), (t, 1, 1))}
+
+
+def _mini_release(tmp_path, bad=True):
+    root, pred = tmp_path / "worldtrack_release", tmp_path / "pred"
+    w5 = _w5_scene()
+    write_release_file(root / "adt_mini" / "w5.npz", w5)
+    core.write_npz(pred / "adt_mini" / "w5.npz", {"tracks_world": w5["world"] + [0.0, 0.0, 1.0]})
+    ds = make_scene(t=6, n=5, seed=3)
+    write_release_file(root / "ds_mini" / "seq_0.npz", ds)
+    core.write_npz(pred / "ds_mini" / "seq_0.npz", {"pointmap_tracks_world": 2.0 * dense_oracle(ds, (48, 64))})
+    po = make_scene(t=6, n=5, seed=4)
+    write_release_file(root / "po_mini" / "p_0.npz", po)
+    core.write_npz(pred / "po_mini" / "p_0.npz", {"tracks_world": po["world"]})
+    (root / "pstudio_mini").mkdir(parents=True)
+    if bad:
+        write_release_file(root / "adt_mini" / "nan.npz", w5)
+        core.write_npz(pred / "adt_mini" / "nan.npz", {"tracks_world": np.full((4, 2, 3), np.nan)})
+        good = write_release_file(root / "po_mini" / "p_1.npz", po)
+        good.write_bytes(good.read_bytes()[:300])  # truncated download
+        core.write_npz(pred / "po_mini" / "p_1.npz", {"tracks_world": po["world"]})
+        (root / "pstudio_mini").rmdir()  # a requested subset missing from the release
+    return root, pred
+
+
+def _args(root, pred, out, *extra):
+    return ["benchmark=worldtrack", f"benchmark.root={root}", f"predictions={pred}", f"out={out}",
+            "benchmark.workers=1", *extra]
+
+
+def test_command_hand_checked_case_and_complete_set(tmp_path):
+    root, pred = _mini_release(tmp_path, bad=False)
+    write_release_file(root / "pstudio_mini" / "s.npz", _w5_scene())
+    core.write_npz(pred / "pstudio_mini" / "s.npz", {"tracks_world": 3.0 * _w5_scene()["world"]})
+    res = evaluate.main(_args(root, pred, tmp_path / "out"))
+    g = res["metrics"]["global"]
+    assert g["adt_mini"]["apd"] == pytest.approx(0.5) and g["adt_mini"]["epe"] == pytest.approx(1 / 3)
+    assert np.isnan(g["adt_mini"]["apd_dynamic"])  # no dynamic track ...
+    assert g["adt_mini"]["epe_dynamic"] == 0.0  # ... yet St4RTrack's divisor reports 0 / 1 sequence
+    for sub in ("ds_mini", "po_mini", "pstudio_mini"):
+        assert g[sub]["apd"] == 1.0 and g[sub]["epe"] == pytest.approx(0, abs=1e-9), sub
+    assert g["ds_mini"]["apd_dynamic"] == 1.0
+    assert g["average"]["apd"] == pytest.approx((0.5 + 3) / 4)
+    assert set(res["metrics"]) == {"global", "sim3_closed", "per_traj"} and not res["incomplete"]
+    assert res["protocol"]["frames"] == "first 64 frames" and res["protocol"]["dynamic_alignment"] == "global"
+    assert res["st4rtrack_returned"]["metrics"]["ds_mini"]["apd_dynamic"] == 1.0
+    md = (tmp_path / "out" / "results.md").read_text()
+    assert "INCOMPLETE" not in md and "88.56 / 80.68" in md and "| ours (this run) | 50.00 / N/A | 0.3333 / 0.0000" in md
+    assert core.exit_code(res) == 0
+    # St4RTrack's returned Dynamic protocol, selectable; the paper's rows are then not shown beside it
+    res2 = evaluate.main(_args(root, pred, tmp_path / "out2", "benchmark.dynamic_alignment=sim3_closed"))
+    assert res2["protocol"]["dynamic_alignment"] == "sim3_closed"
+    assert "88.56" not in (tmp_path / "out2" / "results.md").read_text()
+
+
+def test_command_bad_inputs_are_reported_per_sequence_and_exit_nonzero(tmp_path, capsys):
+    root, pred = _mini_release(tmp_path, bad=True)
+    out = tmp_path / "out"
+    assert core.exit_code(evaluate.main(_args(root, pred, out))) == 1  # the command's exit status
+    stderr = capsys.readouterr().err
+    res = json.loads((out / "results.json").read_text())
+    assert res["incomplete"] and res["videos"]["expected"] == 6 and res["videos"]["scored"] == 3
+    reasons = {(f["subset"], f["name"]): f["reason"] for f in res["videos"]["failed"]}
+    assert "NaN/inf" in reasons[("adt_mini", "nan")]
+    assert "unreadable ground truth" in reasons[("po_mini", "p_1")]
+    assert "missing from the release" in reasons[("pstudio_mini", wt.MISSING_SUBSET)]
+    assert "FAILED adt_mini/nan" in stderr
+    # the scored sequences still give their numbers, the set is marked incomplete
+    assert res["metrics"]["global"]["adt_mini"]["apd"] == pytest.approx(0.5)
+    assert "INCOMPLETE" in (out / "results.md").read_text()
+    lines = [json.loads(x) for x in (out / "per_video.jsonl").read_text().splitlines()]
+    assert sorted(x["status"] for x in lines) == ["failed"] * 3 + ["scored"] * 3

@@ -39,8 +39,10 @@ Predictions: ``<predictions>/<subset>/<file stem>.npz``, float arrays, one of
 * ``pointmap_tracks_world`` (T, H, W, 3): dense world tracks of the frame-0 pixels at any
   resolution (St4RTrack's own prediction, ``pts3d1`` stacked over frames); sampled as above;
 * ``tracks_world`` (T, N, 3): the world position of every one of the file's N tracks
-  (``tracks_XYZ`` order); only the frame-0-visible ones are read (the others may hold anything,
-  NaN included). St4RTrack's ``is_filtered_tracks`` path: no out-of-bounds filter.
+  (``tracks_XYZ`` order); only the frame-0-visible ones inside the frame-0 image are read (the
+  others may hold anything, NaN included; ``ckpt=`` writes NaN there). The same out-of-bounds
+  filter as for dense predictions, applied at the file's resolution, so both formats score the
+  same queries (St4RTrack's ``is_filtered_tracks`` path takes pre-filtered tracks instead).
 
 World frame of a prediction = the frame-0 camera, OpenCV axes (x right, y down, z forward),
 any scale (the alignment fixes it); T >= min(64, frames in the file).
@@ -67,6 +69,8 @@ from train.metrics.worldtrack import (
     worldtrack_gt_from_tapvid3d,
 )
 
+from .core import BadInput, Benchmark, Video, load_npz
+
 # Release folder -> the paper's column name (Table tab:worldtrack), in the paper's order.
 SUBSETS = {"adt_mini": "ADT", "ds_mini": "DS", "po_mini": "PO", "pstudio_mini": "PStudio"}
 DENSE_KEY, SPARSE_KEY = "pointmap_tracks_world", "tracks_world"
@@ -89,6 +93,7 @@ class WorldTrackSequence:
     tracks_world: np.ndarray  # (T, M, 3) float64, the M frame-0-visible tracks, frame-0 camera
     query: np.ndarray  # (N,) bool, visible in frame 0
     query_uv: np.ndarray  # (M, 2) frame-0 pixel (u, v) of the queries at the file's resolution
+    in_image: np.ndarray  # (M,) bool, query_uv inside the frame-0 image (St4RTrack's bounds test)
     image_hw: tuple[int, int]  # (H, W) of the file's frames
     num_tracks: int  # N in the file
     frames_in_file: int
@@ -149,7 +154,9 @@ def read_sequence(path, num_frames: int | None = 64, decode_images: bool = False
         images = np.stack([first] + [_decode_jpeg(bytes(j)) for j in jpegs[1:t]])
     world, query = worldtrack_gt_from_tapvid3d(cam, vis, w2c, num_frames=t)
     uv = project_st4rtrack(cam[0, query], intr)
-    return WorldTrackSequence(name=path.stem, tracks_world=world, query=query, query_uv=uv,
+    h, w = first.shape[:2]
+    in_image = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    return WorldTrackSequence(name=path.stem, tracks_world=world, query=query, query_uv=uv, in_image=in_image,
                               image_hw=tuple(first.shape[:2]), num_tracks=int(cam.shape[1]),
                               frames_in_file=frames, images=images)
 
@@ -180,8 +187,9 @@ def protocol_tracks(seq: WorldTrackSequence, arrays: Mapping[str, np.ndarray]):
     if seq.tracks_world.shape[1] == 0:
         raise NoQueries(f"{seq.name}: no track visible in frame 0 (St4RTrack skips it)")
     if key == SPARSE_KEY:
-        pred = np.asarray(arrays[key][:t][:, seq.query], dtype=np.float64)
-        gt, dropped = seq.tracks_world, 0
+        keep = seq.in_image
+        pred = np.asarray(arrays[key][:t][:, np.flatnonzero(seq.query)[keep]], dtype=np.float64)
+        gt, dropped = seq.tracks_world[:, keep], int((~keep).sum())
     else:
         pred, keep = sample_dense_at_uv(np.asarray(arrays[key][:t]), seq.query_uv, seq.image_hw)
         gt, dropped = seq.tracks_world[:, keep], int((~keep).sum())
@@ -255,3 +263,198 @@ def aggregate(records: Sequence[Mapping], subsets: Sequence[str], alignments: Se
 def alignment_label(alignment: str, num_frames: int, dynamic_threshold: float) -> str:
     return (f"{ALIGNMENT_LABELS[alignment]}, first {num_frames} frames; Dynamic: the same refit on "
             f"tracks whose GT path exceeds {dynamic_threshold} m")
+
+
+# ----------------------------------------------------------------------------- the benchmark
+
+MISSING_SUBSET = "_subset_folder_missing_"  # placeholder video: a requested subset absent from root
+
+
+class WorldTrack(Benchmark):
+    """``benchmark=worldtrack`` (``conf/benchmark/worldtrack.yaml``)."""
+
+    def __init__(self, cfg):
+        super().__init__(cfg)
+        for a in list(cfg["alignments"]) + [cfg["alignment"], cfg.get("dynamic_alignment") or cfg["alignment"]]:
+            if a not in ALIGNMENTS:
+                raise SystemExit(f"worldtrack: unknown alignment {a!r}; choose from {ALIGNMENTS}")
+        for a in (cfg["alignment"], cfg.get("dynamic_alignment") or cfg["alignment"]):
+            if a not in cfg["alignments"]:
+                raise SystemExit(f"worldtrack: alignment {a!r} must also be in benchmark.alignments")
+        if cfg["dynamic_epe_divisor"] not in ("all_valid", "dynamic"):
+            raise SystemExit("worldtrack: dynamic_epe_divisor must be all_valid (St4RTrack) or dynamic")
+        self._cache: tuple | None = None  # (video, sequence) of the last ground truth read
+
+    @property
+    def num_frames(self) -> int | None:
+        n = self.cfg["num_frames"]
+        return None if n is None else int(n)
+
+    def videos(self) -> list[Video]:
+        out = []
+        for subset in self.cfg["subsets"]:
+            try:
+                files = list_sequences(self.root, subset)
+            except FileNotFoundError:
+                out.append(Video(subset, MISSING_SUBSET, None))
+                continue
+            out += [Video(subset, p.stem, p) for p in files]
+        return out
+
+    def _seq(self, video: Video, decode_images: bool = False) -> WorldTrackSequence:
+        if video.source is None:
+            raise BadInput(f"subset folder {self.root / video.subset} missing from the release: its "
+                           "sequences are unknown")
+        if not decode_images and self._cache is not None and self._cache[0] == video:
+            return self._cache[1]
+        if not Path(video.source).exists():
+            raise BadInput(f"missing ground truth {video.source}")
+        try:
+            seq = read_sequence(video.source, self.num_frames, decode_images=decode_images,
+                                allow_restricted_unpickle=bool(self.cfg["allow_restricted_unpickle"]))
+        except Exception as exc:  # truncated zip, missing key, undecodable JPEG, bad shapes
+            raise BadInput(f"unreadable ground truth {video.source}: {type(exc).__name__}: {exc}") from None
+        self._cache = (video, seq)
+        return seq
+
+    def load_prediction(self, path: Path) -> dict[str, np.ndarray]:
+        if Path(path).stem == MISSING_SUBSET:
+            raise BadInput(f"subset folder {self.root / Path(path).parent.name} missing from the release: "
+                           "its sequences are unknown")
+        return load_npz(path, what="prediction")
+
+    # -- predict half
+    def predict(self, model, video: Video) -> dict:
+        """``tracks_world`` (T, N, 3) float32: SM4RT's dense frame-0 tracks read at each query's
+        frame-0 pixel by the protocol's own rule (:func:`sample_dense_at_uv`, truncation at the
+        model's input size); NaN for tracks that are not queries."""
+        seq = self._seq(video, decode_images=True)
+        images = model.resize(seq.images)
+        tracks = model.forward(images, keys=("tracks",))["tracks"]
+        sampled, keep = sample_dense_at_uv(tracks, seq.query_uv, seq.image_hw)
+        out = np.full((seq.num_frames, seq.num_tracks, 3), np.nan, np.float32)
+        out[:, np.flatnonzero(seq.query)[keep]] = sampled
+        return {SPARSE_KEY: out}
+
+    # -- score half
+    def check_prediction(self, video: Video, arrays) -> None:
+        seq = self._seq(video)
+        try:
+            protocol_tracks(seq, arrays)
+        except NoQueries:
+            pass  # scored as skipped, as St4RTrack does
+        except ValueError as exc:
+            raise BadInput(str(exc)) from None
+
+    def score(self, video: Video, arrays) -> dict:
+        seq = self._seq(video)
+        try:
+            return score_sequence(seq, arrays, tuple(self.cfg["alignments"]),
+                                  float(self.cfg["dynamic_threshold"]), int(self.cfg["seed"]))
+        except ValueError as exc:
+            raise BadInput(str(exc)) from None
+
+    def aggregate(self, records: list[dict]) -> dict:
+        return aggregate(records, list(self.cfg["subsets"]), list(self.cfg["alignments"]),
+                         str(self.cfg["dynamic_epe_divisor"]))
+
+    def protocol(self) -> dict:
+        c = self.cfg
+        t = self.num_frames
+        dyn = c.get("dynamic_alignment") or c["alignment"]
+        return {
+            "split": "release folders (St4RTrack scores every *.npz of <root>/<subset>/; no split lists)",
+            "subsets": list(c["subsets"]),
+            "frames": f"first {t} frames" if t else "all frames",
+            "alignment": c["alignment"], "dynamic_alignment": dyn,
+            "alignments": {a: alignment_label(a, t or 0, float(c["dynamic_threshold"])) for a in c["alignments"]},
+            "table": f"All: {ALIGNMENT_LABELS[c['alignment']]}; Dynamic: {ALIGNMENT_LABELS[dyn]} refit on dynamic tracks",
+            "queries": "tracks visible in frame 0, inside the frame-0 image; dense predictions read at "
+                       "[int(v), int(u)] after rescaling to the prediction's size",
+            "thresholds_m": list(THRESHOLDS), "threshold_test": "<=",
+            "points": "every (frame, query), occluded frames included",
+            "dynamic": f"GT path length > {float(c['dynamic_threshold'])} m",
+            "dynamic_epe_divisor": "sequences with a valid all-points EPE (St4RTrack cnt_epe)"
+            if c["dynamic_epe_divisor"] == "all_valid" else "sequences with dynamic tracks",
+            "aggregation": "per subset: mean over sequences skipping NaN (a sequence with no frame-0 "
+                           "query enters none); average = plain mean of the subsets (ours, not St4RTrack's)",
+            "world": "frame-0 camera, OpenCV axes",
+            "reference": "St4RTrack dust3r/track_eval.py eval_tapvid3d + dust3r/track_eval_util.py "
+                         "(zhaoliangzhang/St4RTrack @ 0a4ebfd = HavenFeng c0adf08 for these files)",
+            "seed": int(c["seed"]),
+        }
+
+    def finalize(self, results: dict, records: list[dict]) -> None:
+        skipped = [{"subset": r["subset"], "name": r["name"], "reason": r["skipped"]} for r in records if r.get("skipped")]
+        results["videos"]["skipped_by_protocol"] = skipped
+        results["st4rtrack_returned"] = {
+            "label": "what St4RTrack's eval_tapvid3d returns: final_global (All, global) and "
+                     "final_sim3_closed_dyn (Dynamic APD, sim3_closed refit); its Dynamic EPE is printed only",
+            "metrics": {sub: {"apd": m.get("global", {}).get(sub, {}).get("apd"),
+                              "epe": m.get("global", {}).get(sub, {}).get("epe"),
+                              "apd_dynamic": m.get("sim3_closed", {}).get(sub, {}).get("apd_dynamic"),
+                              "epe_dynamic": m.get("sim3_closed", {}).get(sub, {}).get("epe_dynamic")}
+                        for m in [results["metrics"]] for sub in self.cfg["subsets"]}
+            if "global" in results["metrics"] and "sim3_closed" in results["metrics"] else None,
+        }
+
+    def table(self, results: dict) -> str:
+        paper = results.get("paper") or {}
+        subsets = [s for s in SUBSETS if s in self.cfg["subsets"]] + [s for s in self.cfg["subsets"] if s not in SUBSETS]
+        a, dyn = self.cfg["alignment"], self.cfg.get("dynamic_alignment") or self.cfg["alignment"]
+        per = results["metrics"].get(a, {})
+        per_dyn = results["metrics"].get(dyn, {})
+        counts = results["videos"]["per_subset"]
+        names = [SUBSETS.get(s, s) for s in subsets]
+        lines = [f"## {paper.get('table', 'WorldTrack')}", "",
+                 f"All: {ALIGNMENT_LABELS[a]}; Dynamic: {ALIGNMENT_LABELS[dyn]} refit on the dynamic tracks; "
+                 f"{self.protocol()['frames']}. APD x 100, EPE in metres, All / Dynamic.", "",
+                 "| Model | " + " | ".join(f"{n} APD | {n} EPE" for n in names) + " |",
+                 "|---|" + "---|---|" * len(subsets)]
+        cells = ["ours (this run)"]
+        for s in subsets:
+            m, md = per.get(s, {}), per_dyn.get(s, {})
+            cells += [f"{_pct(m.get('apd'))} / {_pct(md.get('apd_dynamic'))}",
+                      f"{_m(m.get('epe'))} / {_m(md.get('epe_dynamic'))}"]
+        lines.append("| " + " | ".join(cells) + " |")
+        if a == "global" and dyn == "global" and self.num_frames == 64:  # the paper's protocol
+            for name, vals in (paper.get("rows") or {}).items():
+                row = [f"{name} (paper)"]
+                for s in subsets:
+                    v = vals.get(s, {})
+                    row += [f"{_num(v.get('apd'), 2)} / {_num(v.get('apd_dynamic'), 2)}",
+                            f"{_num(v.get('epe'), 4)} / {_num(v.get('epe_dynamic'), 4)}"]
+                lines.append("| " + " | ".join(row) + " |")
+        else:
+            lines += ["", "(The paper's numbers are shown only for its protocol: global / global, 64 frames.)"]
+        lines += ["", "Sequences scored: " + ", ".join(
+            f"{SUBSETS.get(s, s)} {counts[s]['scored']}/{counts[s]['expected']}" for s in subsets if s in counts) + "."]
+        skipped = results["videos"].get("skipped_by_protocol") or []
+        if skipped:
+            lines.append(f"{len(skipped)} sequence(s) without a frame-0 query skipped, as St4RTrack does.")
+        for other in results["metrics"]:
+            if other in (a, dyn):
+                continue
+            lines += ["", f"### alignment {other}: {ALIGNMENT_LABELS[other]} (All / Dynamic refit)", "",
+                      "| | " + " | ".join(f"{n} APD | {n} EPE" for n in names) + " |",
+                      "|---|" + "---|---|" * len(subsets)]
+            o = results["metrics"][other]
+            row = ["ours"] + [c for s in subsets for c in (
+                f"{_pct(o.get(s, {}).get('apd'))} / {_pct(o.get(s, {}).get('apd_dynamic'))}",
+                f"{_m(o.get(s, {}).get('epe'))} / {_m(o.get(s, {}).get('epe_dynamic'))}")]
+            lines.append("| " + " | ".join(row) + " |")
+        if paper.get("note"):
+            lines += ["", str(paper["note"])]
+        return "\n".join(lines) + "\n"
+
+
+def _pct(x) -> str:
+    return "N/A" if x is None or not np.isfinite(x) else f"{100 * x:.2f}"
+
+
+def _m(x) -> str:
+    return "N/A" if x is None or not np.isfinite(x) else f"{x:.4f}"
+
+
+def _num(x, digits) -> str:
+    return "—" if x is None else f"{float(x):.{digits}f}"
