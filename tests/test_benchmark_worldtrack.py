@@ -1,9 +1,14 @@
 """WorldTrack benchmark: release reader, St4RTrack's eval_tapvid3d protocol, aggregation, bad input."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from tests.worldtrack_release import dense_oracle, make_scene, write_release_file
+from train import evaluate
+from train.benchmarks import core
 from train.benchmarks import worldtrack as wt
 from train.metrics import aggregate_worldtrack, worldtrack
 
@@ -165,10 +170,7 @@ def test_bad_release_files_raise_with_the_reason(tmp_path):
 
 # ----------------------------------------------------------------------------- through the command
 
-import json  # noqa: E402
 
-from train import evaluate  # noqa: E402
-from train.benchmarks import core  # noqa: E402
 
 
 def _w5_scene(t=4):
@@ -248,3 +250,40 @@ def test_command_bad_inputs_are_reported_per_sequence_and_exit_nonzero(tmp_path,
     assert "INCOMPLETE" in (out / "results.md").read_text()
     lines = [json.loads(x) for x in (out / "per_video.jsonl").read_text().splitlines()]
     assert sorted(x["status"] for x in lines) == ["failed"] * 3 + ["scored"] * 3
+
+
+class _FakeModel:
+    """The predict half's model interface (train.benchmarks.inference.Inference): resize + forward."""
+
+    def __init__(self, dense):
+        self.dense = dense
+
+    def resize(self, frames):
+        assert frames.shape[1:] == (24, 32, 3)
+        return np.repeat(np.repeat(frames, 2, axis=1), 2, axis=2)
+
+    def forward(self, images, keys):
+        assert images.shape[1:3] == self.dense.shape[1:3] and "tracks" in keys
+        return {"tracks": self.dense[: images.shape[0]].astype(np.float32)}
+
+
+def test_predict_half_reads_dense_tracks_by_the_protocol_rule(tmp_path):
+    from omegaconf import OmegaConf
+
+    scene = make_scene(t=70, n=6)
+    scene["vis"][0, 2] = False  # not a query: NaN in the file
+    path = write_release_file(tmp_path / "adt_mini" / "a.npz", scene)
+    cfg = OmegaConf.load(Path(evaluate.__file__).parents[1] / "conf" / "benchmark" / "worldtrack.yaml")
+    cfg.root = str(tmp_path)
+    bench = core.load_benchmark(cfg)
+    video = [v for v in bench.videos() if v.subset == "adt_mini"][0]
+    arrays = bench.predict(_FakeModel(dense_oracle(scene, (48, 64), fill=-7.0)), video)
+    tw = arrays["tracks_world"]
+    assert tw.shape == (64, 6, 3) and tw.dtype == np.float32  # the protocol's 64 frames
+    assert np.isnan(tw[:, 2]).all() and np.isfinite(np.delete(tw, 2, axis=1)).all()
+    assert np.delete(tw, 2, axis=1) == pytest.approx(np.delete(scene["world"][:64], 2, axis=1), abs=1e-5)
+    bench.check_prediction(video, arrays)
+    assert bench.score(video, arrays)["metrics"]["global"]["apd"] == 1.0
+    core.write_npz(tmp_path / "p.npz", arrays)  # round trip through the core's writer / reader
+    again = bench.load_prediction(tmp_path / "p.npz")
+    assert np.array_equal(again["tracks_world"], tw, equal_nan=True)
