@@ -24,7 +24,9 @@ runs on the RGB in [0, 1] (eval mode, P0 = predicted frame-0 points) and is scor
   visible at t when it projects inside the image in front of the camera and its depth is at most
   ``(1 + occlusion_tolerance)`` times the depth map there (GT depth for GT, predicted depth for
   the prediction). Intrinsics at 256 px short side (``metric_intrinsics``).
-* **Track EPE / APD_3D** (``worldtrack``, global median-scale alignment, all frames).
+* **Track EPE / APD_3D** (``worldtrack``, global median-scale alignment, all frames; EPE dyn is the
+  mean over videos with moving tracks). Not comparable with the WorldTrack table
+  (``benchmark=worldtrack``: first 64 frames, queries visible in frame 0, St4RTrack's divisor).
 * **Depth** AbsRel, delta<1.25 (``video_depth``, per-sequence median alignment).
 * **Pose** AUC@3 / AUC@30 (``pose_auc``).
 
@@ -161,7 +163,8 @@ def markdown(results: dict, title: str) -> str:
                      f"| {_f(agg['auc@3'], 2, 100)} | {_f(agg['auc@30'], 2, 100)} |")
     lines += ["", "VM: von Mises equivalent Green-Lagrange strain (paper App. A; choices in train/metrics/deformation.py). "
               "AJ / APD / OA: TAPVid-3D (3D-AJ, APD, occlusion accuracy; %), depth-test visibility. EPE / APD_3D: "
-              "WorldTrack with global median scale. Depth: median-aligned per video. AUC in %.", ""]
+              "WorldTrack metrics with global median scale over all frames of the clip, EPE dyn averaged over the videos with "
+              "moving tracks: not the WorldTrack benchmark's protocol (64 frames, St4RTrack divisor: benchmark=worldtrack). Depth: median-aligned per video. AUC in %.", ""]
     if results.get("random_weights"):
         lines.insert(1, "\n**RANDOM WEIGHTS (ckpt=none): these numbers are meaningless, smoke test only.**\n")
     return "\n".join(lines)
