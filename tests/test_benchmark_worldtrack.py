@@ -129,6 +129,29 @@ def test_aggregation_divides_dynamic_epe_by_valid_all_epe_and_skips_empty_sequen
     assert adt["epe_dynamic"] == aggregate_worldtrack(rows)["epe_dynamic"]
 
 
+def test_w7_dynamic_threshold_on_path_length(tmp_path):
+    scene = make_scene(t=4, n=3, moving=())
+    scene["world"][:, 0] += np.arange(4)[:, None] * [0.004, 0, 0]  # path 0.012 m > 0.01: dynamic
+    scene["world"][:, 1] += np.arange(4)[:, None] * [0.003, 0, 0]  # path 0.009 m: static
+    scene["cam"] = np.einsum("tij,tnj->tni", np.tile(np.eye(3), (4, 1, 1)), scene["world"])
+    scene["w2c_file"] = np.tile(np.eye(4), (4, 1, 1))
+    seq = wt.read_sequence(write_release_file(tmp_path / "w7.npz", scene))
+    assert wt.score_sequence(seq, {"tracks_world": scene["world"]}, ("global",))["num_dynamic"] == 1
+
+
+def test_object_array_images_need_the_restricted_unpickler(tmp_path):
+    scene = make_scene(t=3, n=2)
+    path = write_release_file(tmp_path / "ok.npz", scene)
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["images_jpeg_bytes"] = np.array([bytes(j) for j in arrays["images_jpeg_bytes"]], dtype=object)
+    np.savez(tmp_path / "obj.npz", **arrays)
+    with pytest.raises(ValueError, match="pickled object array"):
+        wt.read_sequence(tmp_path / "obj.npz")
+    seq = wt.read_sequence(tmp_path / "obj.npz", allow_restricted_unpickle=True)
+    assert seq.tracks_world == pytest.approx(wt.read_sequence(path).tracks_world)
+
+
 def test_sequence_without_frame0_queries_is_skipped(tmp_path):
     scene = make_scene(t=3, n=3)
     scene["vis"][0] = False
@@ -212,7 +235,12 @@ def test_command_hand_checked_case_and_complete_set(tmp_path):
     root, pred = _mini_release(tmp_path, bad=False)
     write_release_file(root / "pstudio_mini" / "s.npz", _w5_scene())
     core.write_npz(pred / "pstudio_mini" / "s.npz", {"tracks_world": 3.0 * _w5_scene()["world"]})
+    empty = _w5_scene()
+    empty["vis"][0] = False  # no frame-0 query: skipped, in no average and not in the EPE divisor
+    write_release_file(root / "adt_mini" / "empty.npz", empty)
+    core.write_npz(pred / "adt_mini" / "empty.npz", {"tracks_world": empty["world"] + 9.0})
     res = evaluate.main(_args(root, pred, tmp_path / "out"))
+    assert [x["name"] for x in res["videos"]["skipped_by_protocol"]] == ["empty"]
     g = res["metrics"]["global"]
     assert g["adt_mini"]["apd"] == pytest.approx(0.5) and g["adt_mini"]["epe"] == pytest.approx(1 / 3)
     assert np.isnan(g["adt_mini"]["apd_dynamic"])  # no dynamic track ...
@@ -225,8 +253,12 @@ def test_command_hand_checked_case_and_complete_set(tmp_path):
     assert res["protocol"]["frames"] == "first 64 frames" and res["protocol"]["dynamic_alignment"] == "global"
     assert res["st4rtrack_returned"]["metrics"]["ds_mini"]["apd_dynamic"] == 1.0
     md = (tmp_path / "out" / "results.md").read_text()
+    assert "1 sequence(s) without a frame-0 query skipped" in md
     assert "INCOMPLETE" not in md and "88.56 / 80.68" in md and "| ours (this run) | 50.00 / N/A | 0.3333 / 0.0000" in md
     assert core.exit_code(res) == 0
+    # the numbers do not depend on the number of scoring processes
+    par = evaluate.main(_args(root, pred, tmp_path / "par", "benchmark.workers=2"))
+    assert json.dumps(par["metrics"]) == json.dumps(res["metrics"])
     # St4RTrack's returned Dynamic protocol, selectable; the paper's rows are then not shown beside it
     res2 = evaluate.main(_args(root, pred, tmp_path / "out2", "benchmark.dynamic_alignment=sim3_closed"))
     assert res2["protocol"]["dynamic_alignment"] == "sim3_closed"
@@ -243,6 +275,8 @@ def test_command_bad_inputs_are_reported_per_sequence_and_exit_nonzero(tmp_path,
     reasons = {(f["subset"], f["name"]): f["reason"] for f in res["videos"]["failed"]}
     assert "NaN/inf" in reasons[("adt_mini", "nan")]
     assert "unreadable ground truth" in reasons[("po_mini", "p_1")]
+    stages = {(f["subset"], f["name"]): f["stage"] for f in res["videos"]["failed"]}
+    assert stages[("po_mini", "p_1")] == "score" and stages[("adt_mini", "nan")] == "prediction"
     assert "missing from the release" in reasons[("pstudio_mini", wt.MISSING_SUBSET)]
     assert "FAILED adt_mini/nan" in stderr
     # the scored sequences still give their numbers, the set is marked incomplete

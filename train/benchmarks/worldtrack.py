@@ -338,7 +338,10 @@ class WorldTrack(Benchmark):
 
     # -- score half
     def check_prediction(self, video: Video, arrays) -> None:
-        seq = self._seq(video)
+        try:
+            seq = self._seq(video)
+        except BadInput:
+            return  # missing / unreadable ground truth: score() reports it at its own stage
         try:
             protocol_tracks(seq, arrays)
         except NoQueries:
