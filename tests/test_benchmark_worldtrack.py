@@ -189,6 +189,13 @@ def test_bad_release_files_raise_with_the_reason(tmp_path):
              fx_fy_cx_cy=scene["intr"], visibility=scene["vis"])
     with pytest.raises(ValueError, match="undecodable"):
         wt.read_sequence(tmp_path / "badjpeg.npz")
+    nan_gt = dict(scene, cam=scene["cam"].copy(), vis=scene["vis"].copy())
+    nan_gt["vis"][0, 1] = False
+    nan_gt["cam"][:, 1] = np.nan  # not a query: harmless
+    assert wt.read_sequence(write_release_file(tmp_path / "nan1.npz", nan_gt)).tracks_world.shape == (3, 1, 3)
+    nan_gt["cam"][2, 0] = np.nan  # a query: the sequence cannot be scored
+    with pytest.raises(ValueError, match="non-finite ground truth"):
+        wt.read_sequence(write_release_file(tmp_path / "nan0.npz", nan_gt))
 
 
 # ----------------------------------------------------------------------------- through the command

@@ -145,14 +145,14 @@ def read_sequence(path, num_frames: int | None = 64, decode_images: bool = False
     if cam.shape[0] != frames or (w2c is not None and w2c.shape != (frames, 4, 4)):
         raise ValueError(f"{path.name}: {frames} frames but tracks_XYZ {cam.shape}, extrinsics "
                          f"{None if w2c is None else w2c.shape}")
-    if not np.isfinite(cam).all() or not np.isfinite(intr).all():
-        raise ValueError(f"{path.name}: non-finite ground truth")
     t = frames if num_frames is None else min(num_frames, frames)
     first = _decode_jpeg(bytes(jpegs[0]))
     images = None
     if decode_images:
         images = np.stack([first] + [_decode_jpeg(bytes(j)) for j in jpegs[1:t]])
     world, query = worldtrack_gt_from_tapvid3d(cam, vis, w2c, num_frames=t)
+    if not np.isfinite(world).all() or not np.isfinite(intr).all():  # only the scored tracks matter
+        raise ValueError(f"{path.name}: non-finite ground truth in the frame-0-visible tracks or intrinsics")
     uv = project_st4rtrack(cam[0, query], intr)
     h, w = first.shape[:2]
     in_image = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
@@ -172,8 +172,8 @@ def check_prediction(seq: WorldTrackSequence, arrays: Mapping[str, np.ndarray]) 
     if not np.issubdtype(a.dtype, np.floating):
         raise ValueError(f"{key}: dtype {a.dtype}, expected a float array")
     want = "(T, H, W, 3)" if key == DENSE_KEY else f"(T, {seq.num_tracks}, 3)"
-    ok = a.ndim == 4 and a.shape[-1] == 3 if key == DENSE_KEY else a.shape[1:] == (seq.num_tracks, 3)
-    if not ok or a.ndim not in (3, 4):
+    ok = (a.ndim == 4 and a.shape[-1] == 3) if key == DENSE_KEY else a.shape[1:] == (seq.num_tracks, 3)
+    if not ok:
         raise ValueError(f"{key}: shape {a.shape}, expected {want}")
     if a.shape[0] < seq.num_frames:
         raise ValueError(f"{key}: {a.shape[0]} frames, the protocol needs the first {seq.num_frames}")
