@@ -230,6 +230,8 @@ def _mini_release(tmp_path, bad=True):
         good.write_bytes(good.read_bytes()[:300])  # truncated download
         core.write_npz(pred / "po_mini" / "p_1.npz", {"tracks_world": po["world"]})
         (root / "pstudio_mini").rmdir()  # a requested subset missing from the release
+        (root / "ds_mini" / "seq_0.npz").rename(root / "seq_0.npz")  # another one empty
+        core.write_npz(pred / "extra" / "x.npz", {"tracks_world": np.zeros((4, 2, 3))})  # not expected: ignored
     return root, pred
 
 
@@ -278,19 +280,20 @@ def test_command_bad_inputs_are_reported_per_sequence_and_exit_nonzero(tmp_path,
     assert core.exit_code(evaluate.main(_args(root, pred, out))) == 1  # the command's exit status
     stderr = capsys.readouterr().err
     res = json.loads((out / "results.json").read_text())
-    assert res["incomplete"] and res["videos"]["expected"] == 6 and res["videos"]["scored"] == 3
+    assert res["incomplete"] and res["videos"]["expected"] == 6 and res["videos"]["scored"] == 2
     reasons = {(f["subset"], f["name"]): f["reason"] for f in res["videos"]["failed"]}
     assert "NaN/inf" in reasons[("adt_mini", "nan")]
     assert "unreadable ground truth" in reasons[("po_mini", "p_1")]
     stages = {(f["subset"], f["name"]): f["stage"] for f in res["videos"]["failed"]}
     assert stages[("po_mini", "p_1")] == "score" and stages[("adt_mini", "nan")] == "prediction"
     assert "missing from the release" in reasons[("pstudio_mini", wt.MISSING_SUBSET)]
+    assert "holds no .npz" in reasons[("ds_mini", wt.MISSING_SUBSET)]
     assert "FAILED adt_mini/nan" in stderr
     # the scored sequences still give their numbers, the set is marked incomplete
     assert res["metrics"]["global"]["adt_mini"]["apd"] == pytest.approx(0.5)
     assert "INCOMPLETE" in (out / "results.md").read_text()
     lines = [json.loads(x) for x in (out / "per_video.jsonl").read_text().splitlines()]
-    assert sorted(x["status"] for x in lines) == ["failed"] * 3 + ["scored"] * 3
+    assert sorted(x["status"] for x in lines) == ["failed"] * 4 + ["scored"] * 2
 
 
 class _FakeModel:

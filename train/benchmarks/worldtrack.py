@@ -267,7 +267,7 @@ def alignment_label(alignment: str, num_frames: int, dynamic_threshold: float) -
 
 # ----------------------------------------------------------------------------- the benchmark
 
-MISSING_SUBSET = "_subset_folder_missing_"  # placeholder video: a requested subset absent from root
+MISSING_SUBSET = "_subset_folder_missing_"  # placeholder video: a requested subset absent (or empty) in root
 
 
 class WorldTrack(Benchmark):
@@ -296,15 +296,16 @@ class WorldTrack(Benchmark):
             try:
                 files = list_sequences(self.root, subset)
             except FileNotFoundError:
+                files = []
+            if not files:  # a failed or partial download: reported, never an empty average
                 out.append(Video(subset, MISSING_SUBSET, None))
-                continue
             out += [Video(subset, p.stem, p) for p in files]
         return out
 
     def _seq(self, video: Video, decode_images: bool = False) -> WorldTrackSequence:
         if video.source is None:
-            raise BadInput(f"subset folder {self.root / video.subset} missing from the release: its "
-                           "sequences are unknown")
+            raise BadInput(f"subset folder {self.root / video.subset} missing from the release (or holds "
+                           "no .npz): its sequences are unknown")
         if not decode_images and self._cache is not None and self._cache[0] == video:
             return self._cache[1]
         if not Path(video.source).exists():
@@ -319,8 +320,8 @@ class WorldTrack(Benchmark):
 
     def load_prediction(self, path: Path) -> dict[str, np.ndarray]:
         if Path(path).stem == MISSING_SUBSET:
-            raise BadInput(f"subset folder {self.root / Path(path).parent.name} missing from the release: "
-                           "its sequences are unknown")
+            raise BadInput(f"subset folder {self.root / Path(path).parent.name} missing from the release "
+                           "(or holds no .npz): its sequences are unknown")
         return load_npz(path, what="prediction")
 
     # -- predict half
