@@ -3,7 +3,8 @@
 Protocol (``reference/metrics.md`` §3, MonST3R ``dust3r/depth_eval.py``, CUT3R
 ``eval/video_depth``):
 
-* the prediction is resized to the GT resolution with cv2 INTER_CUBIC;
+* the prediction is resized to the GT resolution with cv2 INTER_CUBIC (in float32);
+* medians are torch's (the lower middle value), the fits run in the reference's dtypes;
 * valid pixels: ``gt > 0`` and ``gt < max_depth`` (no cap when None); all frames of a sequence
   are stacked, so one alignment is fitted per sequence;
 * alignments: ``median`` (s = median g / median p), ``scale`` (CUT3R/4RC: L1 IRLS, 10
@@ -35,42 +36,57 @@ DATASET_CAPS = {
 }
 
 
-def _resize_to(pred: np.ndarray, hw) -> np.ndarray:
+def _float(x: np.ndarray, default) -> np.ndarray:
+    return x if x.dtype in (np.float32, np.float64) else x.astype(default)
+
+
+def resize_cubic(pred: np.ndarray, hw) -> np.ndarray:
+    """Resize (t, h, w) or (h, w) depth to ``hw`` with cv2 INTER_CUBIC, as MonST3R does per frame."""
     import cv2
 
     if pred.shape[-2:] == tuple(hw):
         return pred
     h, w = hw
-    return np.stack([cv2.resize(f.astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC) for f in pred]).astype(
-        np.float64
-    )
+    if pred.ndim == 2:
+        return cv2.resize(pred, (w, h), interpolation=cv2.INTER_CUBIC)
+    return np.stack([cv2.resize(f, (w, h), interpolation=cv2.INTER_CUBIC) for f in pred])
+
+
+def lower_median(x) -> float:
+    """``torch.median``: the lower of the two middle values for an even count (not their mean).
+
+    MonST3R computes every median (median alignment, the scale&shift start) with torch.median,
+    so the numpy mean-of-middles would move the start of the unconverged Adam fit.
+    """
+    x = np.asarray(x).reshape(-1)
+    k = (x.size - 1) // 2
+    return float(np.partition(x, k)[k])
 
 
 def lad_adam(pred, gt, s_init: float, t_init: float = 0.0, lr: float = 1e-4, max_iters: int = 1000, tol: float = 1e-6):
-    """MonST3R's scale&shift: torch-Adam (betas 0.9/0.999, eps 1e-8) steps on sum |s p + t - g|.
+    """MonST3R's scale&shift ("lad2"): torch.optim.Adam on sum |s p + t - g| from (s_init, t_init).
 
-    Written out in numpy so it needs no torch; the stopping rule compares the loss before each
-    step with the previous one, as the reference loop does.
+    The same optimiser and loop as the reference (the loss before each step is compared with the
+    previous one; stop when |delta| < tol), in the reference's dtypes: s, t in the prediction's
+    dtype (float32 for stored predictions), the loss promoted to the GT's dtype.
     """
-    params = np.array([s_init, t_init], dtype=np.float64)
-    m = np.zeros(2)
-    v = np.zeros(2)
-    b1, b2, eps = 0.9, 0.999, 1e-8
+    import torch
+
+    p = torch.as_tensor(np.ascontiguousarray(pred))
+    g = torch.as_tensor(np.ascontiguousarray(gt))
+    s = torch.tensor([s_init], dtype=p.dtype, requires_grad=True)
+    t = torch.tensor([t_init], dtype=p.dtype, requires_grad=True)
+    opt = torch.optim.Adam([s, t], lr=lr)
     prev = None
-    for step in range(1, max_iters + 1):
-        r = params[0] * pred + params[1] - gt
-        loss = np.sum(np.abs(r))
-        sg = np.sign(r)  # d|r|/dr, 0 at r = 0 like torch
-        grad = np.array([np.sum(sg * pred), np.sum(sg)])
-        m = b1 * m + (1 - b1) * grad
-        v = b2 * v + (1 - b2) * grad * grad
-        m_hat = m / (1 - b1**step)
-        v_hat = v / (1 - b2**step)
-        params = params - lr * m_hat / (np.sqrt(v_hat) + eps)
-        if prev is not None and abs(prev - loss) < tol:
+    for _ in range(max_iters):
+        opt.zero_grad()
+        loss = torch.sum(torch.abs(s * p + t - g))
+        loss.backward()
+        opt.step()
+        if prev is not None and torch.abs(prev - loss) < tol:
             break
-        prev = loss
-    return float(params[0]), float(params[1])
+        prev = loss.item()
+    return float(s.item()), float(t.item())
 
 
 def irls_scale(pred, gt, iterations: int = 10) -> float:
@@ -85,11 +101,11 @@ def irls_scale(pred, gt, iterations: int = 10) -> float:
 def align_depth(pred: np.ndarray, gt: np.ndarray, alignment: str):
     """Return (s, t) such that ``s * pred + t`` is the aligned prediction (1-D valid pixels)."""
     if alignment == "median":
-        return float(np.median(gt) / np.median(pred)), 0.0
+        return lower_median(gt) / lower_median(pred), 0.0
     if alignment == "scale":
         return irls_scale(pred, gt), 0.0
     if alignment == "scale&shift":
-        return lad_adam(pred, gt, s_init=float(np.median(gt) / np.median(pred)))
+        return lad_adam(pred, gt, s_init=lower_median(gt) / lower_median(pred))
     if alignment == "lstsq":
         a = np.stack([pred, np.ones_like(pred)], axis=1)
         (s, t), *_ = np.linalg.lstsq(a, gt, rcond=None)
@@ -121,13 +137,15 @@ def video_depth(
         caps = DATASET_CAPS[dataset.lower()]
         max_depth = caps["max_depth"] if max_depth is None else max_depth
         post_clip_max = caps["post_clip_max"] if post_clip_max is None else post_clip_max
-    g = as_numpy(gt, np.float64)
-    p = as_numpy(pred, np.float64)
+    # dtypes as the reference sees them: a prediction is fitted in float32 (what cv2 resizes and
+    # stored predictions hold), GT keeps its reader's dtype (Sintel float32, PNG datasets float64)
+    g = _float(as_numpy(gt), np.float64)
+    p = _float(as_numpy(pred), np.float32)
     if g.ndim == 1:  # a plain vector of pixels (hand checks)
         g, p = g[None, None], p[None, None]
     elif g.ndim == 2:
         g, p = g[None], p[None]
-    p = _resize_to(p.reshape((-1,) + p.shape[-2:]), g.shape[-2:])
+    p = resize_cubic(p.reshape((-1,) + p.shape[-2:]), g.shape[-2:])
     valid = g > 0
     if max_depth is not None:
         valid &= g < max_depth
@@ -139,7 +157,8 @@ def video_depth(
         keys = ("abs_rel", "sq_rel", "rmse", "log_rmse", "delta_1", "delta_2", "delta_3", "scale", "shift")
         return {**{k: nan for k in keys}, "valid_pixels": 0, "alignment": alignment}
     s, t = align_depth(pv, gv, alignment)
-    pa = s * pv + t
+    gv = gv.astype(np.float64)
+    pa = s * pv.astype(np.float64) + t
     if post_clip_max is not None:
         pa = np.minimum(pa, post_clip_max)
     err = pa - gv
