@@ -101,3 +101,82 @@ def test_ate_matches_independent_sim3_fit():
     assert m["ate"] == pytest.approx(ate, rel=1e-9)
     assert m["scale"] == pytest.approx(s, rel=1e-9)
     assert m["ate"] > 0.01
+
+
+# ---- DA3Bench composition (DA3 compute_pose: re-base on camera 0, then E_i^-1 E_j) ----
+
+
+def _c2w(rot, centre):
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = rot, centre
+    return m
+
+
+@pytest.mark.parametrize("composition", ["vggt", "da3"])
+def test_known_rotation_about_the_baseline(composition):
+    # camera 1 at (1,0,0) turned 10.5 deg about the baseline: rotation error 10.5, translation 0
+    gt = np.stack([np.eye(4), _c2w(np.eye(3), [1, 0, 0])])
+    pred = np.stack([np.eye(4), _c2w(Rotation.from_euler("x", 10.5, degrees=True).as_matrix(), [1, 0, 0])])
+    err = pair_errors(pred, gt, composition)
+    assert err["rotation"][0] == pytest.approx(10.5, abs=1e-6)
+    assert err["translation"][0] == pytest.approx(0.0, abs=1e-5)
+    m = pose_auc(pred, gt, composition=composition)
+    assert m["auc@3"] == 0.0 and m["auc@30"] == pytest.approx(20 / 30)
+    assert m["composition"] == composition
+
+
+def test_da3_and_vggt_compose_differently():
+    # w2c E_0 = I, E_1 = [Rz(90) | (1,0,0)] against GT E_1 = [I | (1,0,0)]:
+    # DA3's E_0^-1 E_1 = E_1 keeps t = (1,0,0) (0 deg); VGGT's E_0 E_1^-1 = E_1^-1 has
+    # t = -R^T t = (0,1,0) against (-1,0,0) (90 deg). Rotation error 90 deg in both.
+    e1_pred = _c2w(Rotation.from_euler("z", 90, degrees=True).as_matrix(), [1, 0, 0])
+    e1_gt = _c2w(np.eye(3), [1, 0, 0])
+    pred = np.stack([np.eye(4), np.linalg.inv(e1_pred)])
+    gt = np.stack([np.eye(4), np.linalg.inv(e1_gt)])
+    da3, vggt = pair_errors(pred, gt, "da3"), pair_errors(pred, gt, "vggt")
+    assert da3["rotation"][0] == pytest.approx(90, abs=1e-5) and vggt["rotation"][0] == pytest.approx(90, abs=1e-5)
+    assert da3["translation"][0] == pytest.approx(0.0, abs=1e-5)
+    assert vggt["translation"][0] == pytest.approx(90.0, abs=1e-5)
+    with pytest.raises(ValueError, match="composition"):
+        pair_errors(pred, gt, "colmap")
+
+
+def test_da3_rebasing_makes_it_world_invariant():
+    # without the re-basing on camera 0, E_i^-1 E_j = c2w_i w2c_j changes under a world change
+    gt = _poses(6, seed=3)
+    noisy = gt.copy()
+    noisy[:, :3, :3] = Rotation.from_rotvec(np.random.default_rng(4).normal(0, 0.05, (6, 3))).as_matrix() @ gt[:, :3, :3]
+    noisy[:, :3, 3] += np.random.default_rng(5).normal(0, 0.1, (6, 3))
+    world = _c2w(Rotation.from_euler("xyz", [30, -50, 70], degrees=True).as_matrix(), [3, -2, 5])
+    a = pair_errors(noisy, gt, "da3")
+    b = pair_errors(world @ noisy, gt, "da3")
+    np.testing.assert_allclose(a["max"], b["max"], atol=1e-6)
+    assert np.max(a["max"]) > 1.0  # a noisy case, not a trivially perfect one
+    wi, wj = np.triu_indices(6, k=1)
+    unbased = lambda c: c[wi] @ np.linalg.inv(c[wj])  # noqa: E731  E_i^-1 E_j without re-basing
+    r_a = rotation_angle_deg(unbased(gt)[:, :3, :3], unbased(noisy)[:, :3, :3])
+    r_b = rotation_angle_deg(unbased(gt)[:, :3, :3], unbased(world @ noisy)[:, :3, :3])
+    assert np.max(np.abs(r_a - r_b)) > 1.0
+
+
+def test_da3_frame_sampling_seed_42():
+    import random
+
+    from train.metrics.pose import da3_frame_sample
+
+    assert da3_frame_sample(80) == list(range(80))
+    assert da3_frame_sample(150, max_frames=-1) == list(range(150))
+    idx = list(range(150))
+    random.seed(42)  # DA3's _sample_frames, literally
+    random.shuffle(idx)
+    expected = sorted(idx[:100])
+    got = da3_frame_sample(150)
+    assert got == expected and len(got) == 100 and got != list(range(100))
+    # pose_auc("da3") scores only those frames: a perturbation outside them is invisible
+    gt = _poses(150, seed=7)
+    pred = gt.copy()
+    outside = sorted(set(range(150)) - set(got))[0]
+    pred[outside, :3, 3] += 5.0
+    m = pose_auc(pred, gt, composition="da3")
+    assert m["num_frames"] == 100 and m["num_pairs"] == 4950 and m["auc@3"] == 1.0
+    assert pose_auc(pred, gt, composition="vggt")["auc@3"] < 1.0
