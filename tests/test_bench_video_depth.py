@@ -134,3 +134,152 @@ def test_wrong_frame_count_and_nan_are_reasons(tmp_path):
     bad[1, 0, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         vd.score_sequence(bad, files, "sintel")
+
+
+# ---- the benchmark through the command (python -m train.evaluate benchmark=video_depth) ----
+
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from train import evaluate  # noqa: E402
+from train.benchmarks import core  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _write_pred(pdir, subset, name, depth):
+    core.write_npz(Path(pdir) / subset / f"{name}.npz", {"depth": np.asarray(depth, np.float32)})
+
+
+def _run(root, pdir, out, *extra):
+    return evaluate.main(["benchmark=video_depth", f"benchmark.root={root}", f"predictions={pdir}", f"out={out}",
+                          "benchmark.workers=1", *extra])
+
+
+# metrics.md §3.6: (gt, pred, alignment, AbsRel, delta<1.25, AbsRel tolerance)
+HAND = {
+    "d1": ([2.0, 4, 7], [1.0, 2, 3], "median", (1 / 7) / 3, 1.0, 1e-6),
+    "d2": ([1.0, 2, 3, 4], [2.0, 4, 6, 8], "none", 1.0, 0.0, 1e-6),
+    "d3": ([4.0], [5.0], "none", 0.25, 0.0, 1e-6),
+    "d4": ([1.0, 2, 3, 4], [1.2, 2.4, 3, 4], "none", 0.1, 1.0, 1e-6),
+    "d5": ([1.0, 1, 4], [1.0, 1, 1], "scale", 0.2509, 2 / 3, 1e-2),
+    "d6": ([1.5, 2, 3, 5, 8], [0.6, 0.8, 1.2, 2.0, 3.2], "scale&shift", 0.0, 1.0, 1e-4),
+}
+
+
+def test_hand_cases_end_to_end(tmp_path):
+    root, pdir = tmp_path / "data", tmp_path / "pred"
+    for name, (gt, pred, *_rest) in HAND.items():
+        write_sequence(root, "sintel", name, [np.array([gt])])
+        _write_pred(pdir, "sintel", name, [[pred]])
+    res = _run(root, pdir, tmp_path / "out", "benchmark.split=folder", "benchmark.subsets=[sintel]",
+               "benchmark.alignments=[median,none,scale,scale&shift]")
+    assert not res["incomplete"] and res["videos"]["scored"] == 6
+    rows = {json.loads(x)["name"]: json.loads(x) for x in (tmp_path / "out/per_video.jsonl").read_text().splitlines()}
+    for name, (gt, _p, alignment, abs_rel, delta, tol) in HAND.items():
+        m = rows[name]["metrics"][alignment]
+        assert m["abs_rel"] == pytest.approx(abs_rel, abs=tol), name
+        assert m["delta_1.25"] == pytest.approx(delta), name
+        assert m["valid_pixels"] == len(gt)
+    assert rows["d1"]["metrics"]["median"]["scale"] == 2.0
+    # the subset number is the valid-pixel-weighted mean of the sequences (depth_metric.ipynb)
+    n = {k: len(v[0]) for k, v in HAND.items()}
+    want = sum(rows[k]["metrics"]["none"]["abs_rel"] * n[k] for k in HAND) / sum(n.values())
+    assert res["metrics"]["none"]["sintel"]["abs_rel"] == pytest.approx(want)
+    assert res["metrics"]["none"]["sintel"]["valid_pixels"] == sum(n.values())
+    assert res["protocol"]["alignments"] == ["median", "none", "scale", "scale&shift"]
+
+
+@pytest.mark.parametrize("subset", ["bonn", "kitti"])
+def test_d1_in_the_png_layouts(tmp_path, subset):
+    root, pdir = tmp_path / "data", tmp_path / "pred"
+    name = vd.sequences(subset)[0]
+    write_sequence(root, subset, name, [np.array([[2.0, 4, 7, 0]])])  # 0 = no GT there
+    _write_pred(pdir, subset, name, [[[1.0, 2, 3, 50]]])
+    res = _run(root, pdir, tmp_path / "out", "benchmark.split=folder", f"benchmark.subsets=[{subset}]",
+               "benchmark.alignments=[median]")
+    m = res["metrics"]["median"][subset]
+    assert m["abs_rel"] == pytest.approx((1 / 7) / 3) and m["delta_1.25"] == 1.0 and m["valid_pixels"] == 3
+
+
+def test_full_bonn_oracle_is_complete_and_beside_the_paper(tmp_path):
+    root, pdir = tmp_path / "data", tmp_path / "pred"
+    for k, name in enumerate(vd.sequences("bonn")):
+        gts = [np.fromfunction(lambda y, x: 1.0 + 0.1 * x + 0.2 * y + k + t, (6, 8)) for t in range(2)]
+        write_sequence(root, "bonn", name, gts)
+        _write_pred(pdir, "bonn", name, 0.25 * np.stack([quantised(g, "bonn") for g in gts]))
+    res = _run(root, pdir, tmp_path / "out", "benchmark.subsets=[bonn]")
+    assert not res["incomplete"] and res["videos"]["expected"] == 5
+    m = res["metrics"]["scale&shift"]["bonn"]
+    assert m["abs_rel"] == pytest.approx(0.0, abs=1e-4) and m["delta_1.25"] == 1.0 and m["sequences"] == 5
+    md = (tmp_path / "out/results.md").read_text()
+    assert "INCOMPLETE" not in md and "97.49" in md and "SM4RT (paper)" in md
+    assert core.exit_code(res) == 0
+
+
+def test_bad_inputs_are_accounted_for_and_exit_nonzero(tmp_path):
+    root, pdir, out = tmp_path / "data", tmp_path / "pred", tmp_path / "out"
+    gts = [np.full((4, 5), 3.0)] * 3
+    for name in ("alley_1", "alley_2", "ambush_2", "ambush_4", "ambush_5"):
+        write_sequence(root, "sintel", name, gts)
+    _write_pred(pdir, "sintel", "alley_1", np.full((3, 4, 5), 1.5))       # fine
+    _write_pred(pdir, "sintel", "alley_2", np.full((2, 4, 5), 1.5))       # a frame short
+    bad = np.full((3, 4, 5), 1.5)
+    bad[0, 0, 0] = np.inf
+    _write_pred(pdir, "sintel", "ambush_2", bad)                          # inf
+    # ambush_4: no prediction; ambush_5: a truncated GT frame; temple_3: a prediction, no GT
+    _write_pred(pdir, "sintel", "temple_3", np.full((3, 4, 5), 1.5))
+    _write_pred(pdir, "sintel", "ambush_5", np.full((3, 4, 5), 1.5))
+    f = root / "sintel/training/depth/ambush_5/frame_0002.dpt"
+    f.write_bytes(f.read_bytes()[:30])
+    args = ["benchmark=video_depth", f"benchmark.root={root}", f"predictions={pdir}", f"out={out}",
+            "benchmark.workers=2", "benchmark.subsets=[sintel]"]
+    proc = subprocess.run([sys.executable, "-m", "train.evaluate", *args], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 1, proc.stderr
+    res = json.loads((out / "results.json").read_text())
+    assert res["incomplete"] and res["videos"]["expected"] == 23 and res["videos"]["scored"] == 1
+    reasons = {f["name"]: f["reason"] for f in res["videos"]["failed"]}
+    assert len(reasons) == 22
+    assert "ground truth has 3" in reasons["alley_2"]
+    assert "NaN/inf" in reasons["ambush_2"]
+    assert "missing prediction" in reasons["ambush_4"]
+    assert "holds" in reasons["ambush_5"] and "frame_0002.dpt" in reasons["ambush_5"]
+    assert "missing folder" in reasons["temple_3"]  # listed by MonST3R's split, absent here
+    assert "missing prediction" in reasons["temple_2"]
+    assert "INCOMPLETE" in (out / "results.md").read_text()
+    assert res["metrics"]["scale&shift"]["sintel"]["sequences"] == 1
+
+
+def test_predict_reads_frames_in_order_as_rgb(tmp_path):
+    import cv2
+
+    from omegaconf import OmegaConf
+
+    from train.benchmarks.video_depth import VideoDepth
+
+    root = tmp_path / "data"
+    write_sequence(root, "kitti", "2011_09_26_drive_0002_sync_02", [np.ones((4, 6))] * 3, prepared=False)
+    for i in range(3):  # the raw drive's frames, as download_kitti.sh unzips them
+        img = np.zeros((4, 6, 3), np.uint8)
+        img[..., 2] = 10 * (i + 1)  # red in BGR
+        p = root / f"kitti/2011_09_26/2011_09_26_drive_0002_sync/image_02/data/{i + 5:010d}.png"
+        p.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(p), img)
+
+    class Fake:
+        def resize(self, frames):
+            return np.stack(frames)
+
+        def forward(self, images, keys):
+            assert keys == ("depth",)
+            return {"depth": images[..., 0].astype(np.float64) + 0.5}  # red channel in RGB order
+
+    cfg = OmegaConf.load(REPO / "conf/benchmark/video_depth.yaml")
+    cfg.root = str(root)
+    bench = VideoDepth(cfg)
+    arrays = bench.predict(Fake(), core.Video("kitti", "2011_09_26_drive_0002_sync_02", None))
+    assert arrays["depth"].dtype == np.float32
+    assert arrays["depth"][:, 0, 0].tolist() == [10.5, 20.5, 30.5]
+    bench.check_prediction(core.Video("kitti", "2011_09_26_drive_0002_sync_02", None), arrays)

@@ -17,7 +17,7 @@ Caps (``MON:depth_metric.ipynb`` call sites): Sintel and Bonn keep gt < 70 (Sint
 the aligned prediction at 70), KITTI keeps gt > 0 only.
 
 A prediction holds ``depth`` (T, H, W) at any resolution, frames in the sorted GT frame order;
-:func:`score_sequence` resizes each frame to the GT size with cv2 INTER_CUBIC (float32), keeps
+:func:`score_sequence` resizes each frame to the GT size with cv2 INTER_CUBIC (stored dtype), keeps
 only the valid pixels frame by frame (one sequence of predictions in memory, never a float64
 copy of the full-resolution video) and fits one alignment per sequence.
 """
@@ -147,22 +147,52 @@ def check_depth_prediction(depth: np.ndarray, num_frames: int) -> None:
         raise ValueError("depth holds NaN or inf")
 
 
-def score_sequence(depth, gt_paths, subset: str, alignment: str = "scale&shift") -> dict:
-    """MonST3R's per-sequence depth metrics of one prediction against its GT files.
+def image_frames(root, subset: str, name: str) -> list[Path]:
+    """The RGB frames MonST3R feeds the model for one sequence (same order as :func:`gt_frames`)."""
+    root = Path(root)
+    if subset == "sintel":  # the final pass (MON:eval_metadata.py img_path)
+        return _sorted(root / "sintel/training/final" / name, "*.png")
+    if subset == "bonn":
+        seq = root / "bonn/rgbd_bonn_dataset" / f"rgbd_bonn_{name}"
+        if (seq / "rgb_110").is_dir():
+            return _sorted(seq / "rgb_110", "*.png")
+        return _sorted(seq / "rgb", "*.png")[BONN_FRAMES]
+    if subset == "kitti":
+        gathered = root / "kitti/depth_selection/val_selection_cropped/image_gathered" / name
+        if gathered.is_dir():
+            return _sorted(gathered, "*.png")
+        drive = name[: -len("_02")]  # prepare_kitti.py: the raw frame of each annotated depth file
+        return [root / "kitti" / drive[:10] / drive / "image_02/data" / p.name for p in gt_frames(root, subset, name)]
+    raise ValueError(f"unknown video-depth subset {subset!r}")
 
-    Frames are resized and masked one at a time; only the pixels with gt > 0 are kept (the
-    depth cap is applied by :func:`train.metrics.video_depth`), so the memory is the prediction
-    plus one frame plus the valid pixels.
+
+def valid_pixels(depth, gt_paths, subset: str) -> tuple[np.ndarray, np.ndarray]:
+    """(pred, gt) of every pixel with gt > 0, frame by frame in order (the cap comes later).
+
+    Each frame is resized to its GT size with cv2 INTER_CUBIC in the stored dtype (the fit then
+    runs in it, as MonST3R's does on ``np.load``-ed maps) before masking, so the
+    memory is the prediction plus one frame plus the kept pixels.
     """
     depth = np.asarray(depth)
     check_depth_prediction(depth, len(gt_paths))
     preds, gts = [], []
     for frame, path in zip(depth, gt_paths):
         gt = read_gt(subset, path)
-        pred = resize_cubic(np.asarray(frame, np.float32), gt.shape)
+        # the stored dtype as the notebook's np.load gives it (float32, or float64), half -> float32
+        pred = resize_cubic(frame if frame.dtype in (np.float32, np.float64) else frame.astype(np.float32), gt.shape)
         keep = gt > 0
         preds.append(pred[keep])
         gts.append(gt[keep])
+    return np.concatenate(preds), np.concatenate(gts)
+
+
+def score_pixels(pred: np.ndarray, gt: np.ndarray, subset: str, alignment: str) -> dict:
+    """One sequence's metrics from :func:`valid_pixels` with the subset's caps (one alignment)."""
     caps = DATASET_CAPS[subset]
-    return video_depth(np.concatenate(preds), np.concatenate(gts), alignment=alignment,
-                       max_depth=caps["max_depth"], post_clip_max=caps["post_clip_max"])
+    return video_depth(pred, gt, alignment=alignment, max_depth=caps["max_depth"],
+                       post_clip_max=caps["post_clip_max"])
+
+
+def score_sequence(depth, gt_paths, subset: str, alignment: str = "scale&shift") -> dict:
+    """MonST3R's per-sequence depth metrics of one prediction against its GT files."""
+    return score_pixels(*valid_pixels(depth, gt_paths, subset), subset, alignment)

@@ -3,7 +3,7 @@
 Protocol (``reference/metrics.md`` §3, MonST3R ``dust3r/depth_eval.py``, CUT3R
 ``eval/video_depth``):
 
-* the prediction is resized to the GT resolution with cv2 INTER_CUBIC (in float32);
+* the prediction is resized to the GT resolution with cv2 INTER_CUBIC (in its float dtype);
 * medians are torch's (the lower middle value), the fits run in the reference's dtypes;
 * valid pixels: ``gt > 0`` and ``gt < max_depth`` (no cap when None); all frames of a sequence
   are stacked, so one alignment is fitted per sequence;
@@ -90,12 +90,20 @@ def lad_adam(pred, gt, s_init: float, t_init: float = 0.0, lr: float = 1e-4, max
 
 
 def irls_scale(pred, gt, iterations: int = 10) -> float:
-    """CUT3R/4RC scale: start at mean(g)/mean(p), then L1 IRLS (Weiszfeld), clamp at 1e-3."""
-    s = np.mean(gt) / np.mean(pred)
+    """CUT3R/4RC scale: start at mean(g)/mean(p), then L1 IRLS (Weiszfeld), clamp at 1e-3.
+
+    In torch with the reference's dtypes and type promotion: the weights 1/(|r| + 1e-8) are
+    dominated by the smallest residuals, so float32 vs float64 arithmetic moves s by ~1e-3.
+    """
+    import torch
+
+    p = torch.as_tensor(np.ascontiguousarray(pred))
+    g = torch.as_tensor(np.ascontiguousarray(gt))
+    s = torch.nanmean(g) / torch.nanmean(p)
     for _ in range(iterations):
-        w = 1.0 / (np.abs(s * pred - gt) + 1e-8)
-        s = np.sum(w * pred * gt) / np.sum(w * pred * pred)
-    return float(max(s, 1e-3))
+        w = 1.0 / ((s * p - g).abs() + 1e-8)
+        s = torch.sum(w * p * g) / torch.sum(w * p**2)
+    return float(s.clamp(min=1e-3).item())
 
 
 def align_depth(pred: np.ndarray, gt: np.ndarray, alignment: str):
