@@ -1,0 +1,18 @@
+# DA3Bench camera pose (paper Table 2, Pose columns): Depth Anything 3's benchmark protocol (reference/metrics.md §4.1).
+name: da3bench
+target: train.benchmarks.da3bench:DA3BenchPose
+root: null              # required: DA3's workspace/benchmark_dataset after `hf download depth-anything/DA3-BENCH` and unzip: <root>/{hiroom,eth3d,dtu64,7scenes,scannetpp}
+subsets: [hiroom, eth3d, dtu64, 7scenes, scannetpp]   # Table 2's DTU pose column is DA3's dtu64 (pose-only DTU, 64 views)
+composition: da3        # da3: re-base on camera 0, pairs E_i^-1 E_j (DA3 compute_pose, this table) | vggt: E_i E_j^-1 (VGGT CO3D)
+max_frames: 100         # DA3 eval.max_frames: at most this many frames per scene, random.seed(42) sample, before inference (-1: all)
+workers: null
+paper:
+  table: "Table 2 (DA3Bench, Pose), sm4rt-paper.tex tab:DepthAnythingV3recon"
+  composition: da3
+  note: "Paper rows: AUC@3 / AUC@30 x 100 as printed. Table 2's Rec. columns (Chamfer on DTU, F1 elsewhere) are not part of this benchmark yet."
+  rows:
+    SM4RT: {hiroom: {auc_3: 86.16, auc_30: 98.36}, eth3d: {auc_3: 43.88, auc_30: 91.56}, dtu64: {auc_3: 93.30, auc_30: 99.32}, 7scenes: {auc_3: 27.91, auc_30: 86.76}, scannetpp: {auc_3: 81.45, auc_30: 97.88}}
+    4RC: {hiroom: {auc_3: 85.53, auc_30: 98.13}, eth3d: {auc_3: 37.79, auc_30: 89.97}, dtu64: {auc_3: 92.07, auc_30: 99.20}, 7scenes: {auc_3: 26.45, auc_30: 86.66}, scannetpp: {auc_3: 78.96, auc_30: 97.58}}
+    DepthAnythingV3: {hiroom: {auc_3: 79.39, auc_30: 95.26}, eth3d: {auc_3: 47.84, auc_30: 90.81}, dtu64: {auc_3: 93.25, auc_30: 99.30}, 7scenes: {auc_3: 27.46, auc_30: 86.68}, scannetpp: {auc_3: 83.90, auc_30: 98.17}}
+    VGGT: {hiroom: {auc_3: 49.03, auc_30: 87.96}, eth3d: {auc_3: 26.33, auc_30: 80.80}, dtu64: {auc_3: 79.19, auc_30: 85.27}, 7scenes: {auc_3: 23.63, auc_30: 84.91}, scannetpp: {auc_3: 59.48, auc_30: 94.43}}
+    Pi3: {hiroom: {auc_3: 66.88, auc_30: 94.78}, eth3d: {auc_3: 35.30, auc_30: 87.30}, dtu64: {auc_3: 62.54, auc_30: 94.82}, 7scenes: {auc_3: 26.34, auc_30: 86.18}, scannetpp: {auc_3: 50.36, auc_30: 92.42}}
