@@ -117,6 +117,17 @@ def read_sintel_depth(path) -> np.ndarray:
     return np.frombuffer(raw, "<f4", w * h, 12).reshape(h, w).astype(np.float32)
 
 
+def read_sintel_cam(path) -> tuple[np.ndarray, np.ndarray]:
+    """MPI-Sintel ``.cam``: float32 tag 202021.25, then float64 K (3x3) and w2c extrinsic (3x4)."""
+    raw = Path(path).read_bytes()
+    if len(raw) != 4 + 8 * 21:
+        raise ValueError(f"{path}: .cam has {len(raw)} bytes, expected {4 + 8 * 21}")
+    if np.frombuffer(raw, "<f4", 1, 0)[0] != np.float32(SINTEL_TAG):
+        raise ValueError(f"{path}: wrong .cam tag")
+    vals = np.frombuffer(raw, "<f8", 21, 4)
+    return vals[:9].reshape(3, 3).copy(), vals[9:].reshape(3, 4).copy()
+
+
 def read_png_depth(path, divisor: float) -> np.ndarray:
     """16-bit depth PNG (Bonn: /5000, KITTI: /256) as float64 metres with 0 -> -1 (invalid)."""
     import cv2
