@@ -341,7 +341,8 @@ def predict_half(bench: Benchmark, ctx: RunContext, ckpt: dict) -> list[dict]:
     if todo:
         from .inference import Inference
 
-        model = Inference.load(ctx.ckpt, ctx.model, ctx.device, ctx.seed, local_rank=_local_rank())
+        model = Inference.load(ctx.ckpt, ctx.model, ctx.device, ctx.seed, local_rank=_local_rank(),
+                               long_side=int(bench.cfg.get("long_side", 518)))
         for v in todo:
             try:
                 arrays = bench.predict(model, v)
@@ -450,6 +451,8 @@ def run_default(bench: Benchmark, ctx: RunContext) -> dict | None:
         "metrics": bench.aggregate(records) if records else {},
         "videos": {"expected": len(videos), "scored": len(records), "failed": failed, "per_subset": per_subset},
         "incomplete": incomplete,
+        "metrics_label": (f"INCOMPLETE: over the {len(records)} scored videos of {len(videos)}; not full-set numbers"
+                          if incomplete else f"full set: all {len(videos)} expected videos scored"),
         "checkpoint": ckpt,
         "predictions": str(pdir),
         "producer": producer,
