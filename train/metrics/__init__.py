@@ -5,7 +5,8 @@ One module per family; every function takes numpy arrays (torch tensors are conv
 * :mod:`.tapvid3d`    TAPVid-3D 3D-AJ / APD / OA, scalings, .npz reader, aggregation
 * :mod:`.worldtrack`  St4RTrack WorldTrack APD / EPE (All and Dynamic), alignments
 * :mod:`.depth`       video depth AbsRel / delta<1.25 with per-sequence alignment
-* :mod:`.pose`        camera pose AUC@3 / AUC@30, ATE / RPE
+* :mod:`.pose`        camera pose AUC@3 / AUC@30 (VGGT or DA3 pair composition), ATE / RPE
+* :mod:`.reconstruction` point-cloud accuracy / completeness / Chamfer / F-score (DA3Bench)
 * :mod:`.deformation` SM4RT von Mises deformation score and the Table-4 aggregate
 """
 
@@ -20,6 +21,7 @@ from .deformation import (
 )
 from .depth import aggregate_video_depth, video_depth
 from .pose import ate_rpe, pair_errors, pose_auc
+from .reconstruction import reconstruction_metrics
 from .tapvid3d import (
     aggregate_tapvid3d,
     evaluate_tapvid3d_video,
@@ -52,6 +54,7 @@ __all__ = [
     "metric_intrinsics",
     "pair_errors",
     "pose_auc",
+    "reconstruction_metrics",
     "sample_dense_tracks",
     "tapvid3d",
     "video_depth",
