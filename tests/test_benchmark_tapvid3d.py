@@ -73,12 +73,13 @@ def test_noised_ground_truth_scores_what_the_metric_functions_give(tmp_path):
     res = evaluate.main(_args(root, tmp_path / "out", f"predictions={tmp_path / 'pred'}",
                               f"benchmark.scalings=[{','.join(scalings)}]"))
     for s in scalings:
-        per_source = {sub: [evaluate_tapvid3d_video(load_tapvid3d_npz(root / sub / n), *noisy[(sub, n)], scaling=s)
+        per_source = {sub: [evaluate_tapvid3d_video(load_tapvid3d_npz(root / sub / n, keep_dtype=True), *noisy[(sub, n)],
+                                                    scaling=s)
                             for n in names] for sub, names in NAMES.items()}
         want = aggregate_tapvid3d(per_source)
         for sub in NAMES:
-            assert res["metrics"][s][sub] == pytest.approx(want["per_source"][sub], abs=1e-12)
-        assert res["metrics"][s]["average"] == pytest.approx(want["mean"], abs=1e-12)
+            assert res["metrics"][s][sub] == want["per_source"][sub]
+        assert res["metrics"][s]["average"] == want["mean"]
     assert 0.05 < res["metrics"]["median"]["average"]["average_jaccard"] < 0.95  # not trivially 0 or 1
     # the result does not depend on the number of scoring processes
     res2 = evaluate.main(_args(root, tmp_path / "out2", f"predictions={tmp_path / 'pred'}",
@@ -86,27 +87,38 @@ def test_noised_ground_truth_scores_what_the_metric_functions_give(tmp_path):
     assert res2["metrics"] == res["metrics"]
 
 
-def _hand_case(path, pred_dir, offset):
+def _hand_case(path, pred_dir, offset, z=256.0, pred_vis=(True, True), gt_vis=(True, True)):
     """metrics.md §1.8 setup: T=2, N=1, intrinsics (256, 256, 128, 128) on a 256 x 256 video (so
-    the 256 rescale is 1), GT points (0, 0, 256), (10, 0, 256)."""
+    the 256 rescale is 1), GT points (0, 0, z), (10, 0, z)."""
     import cv2
 
     jpeg = cv2.imencode(".jpg", np.zeros((256, 256, 3), np.uint8))[1].tobytes()
-    gt = np.array([[[0.0, 0, 256]], [[10.0, 0, 256]]])
+    gt = np.array([[[0.0, 0, z]], [[10.0, 0, z]]])
     path.parent.mkdir(parents=True)
     np.savez(path, images_jpeg_bytes=[jpeg, jpeg], queries_xyt=np.array([[128.0, 128.0, 0.0]]), tracks_XYZ=gt,
-             visibility=np.ones((2, 1), bool), fx_fy_cx_cy=np.array([256.0, 256, 128, 128]))
+             visibility=np.array(gt_vis)[:, None], fx_fy_cx_cy=np.array([256.0, 256, 128, 128]))
     (pred_dir / path.parent.name).mkdir(parents=True)
-    np.savez(pred_dir / path.parent.name / path.name, tracks_XYZ=gt + offset, visibility=np.ones((2, 1), bool))
+    np.savez(pred_dir / path.parent.name / path.name, tracks_XYZ=gt + offset, visibility=np.array(pred_vis)[:, None])
 
 
-def test_hand_checked_case_end_to_end(tmp_path):
-    _hand_case(tmp_path / "gt" / "adt" / "v.npz", tmp_path / "pred", np.array([3.0, 0, 0]))
+@pytest.mark.parametrize("case, kw, switches, want", [
+    # T2: error 3 against delta = {1, 2, 4, 8, 16}: within for k = 4, 8, 16 only
+    ("T2", dict(offset=[3.0, 0, 0]), [], dict(average_pts_within_thresh=0.6, average_jaccard=0.6, occlusion_accuracy=1.0)),
+    # T3: a false positive visibility halves every Jaccard, OA 0.5, APD untouched
+    ("T3", dict(offset=[0.0, 0, 0], gt_vis=(True, False)), [],
+     dict(average_pts_within_thresh=1.0, average_jaccard=0.5, occlusion_accuracy=0.5)),
+    # T4: z = 512 doubles delta: within for k = 2..16
+    ("T4", dict(offset=[3.0, 0, 0], z=512.0), [], dict(average_pts_within_thresh=0.8, average_jaccard=0.8)),
+    # T6: fixed metric bubbles, error 0.05 m: within 0.16, 0.64, 2.56
+    ("T6", dict(offset=[0.05, 0, 0]), ["benchmark.fixed_metric_threshold=true"], dict(average_pts_within_thresh=0.6)),
+])
+def test_hand_checked_cases_end_to_end(tmp_path, case, kw, switches, want):
+    _hand_case(tmp_path / "gt" / "adt" / "v.npz", tmp_path / "pred", **{**kw, "offset": np.array(kw["offset"])})
     res = evaluate.main(_args(tmp_path / "gt", tmp_path / "out", f"predictions={tmp_path / 'pred'}",
-                              "benchmark.subsets=[adt]", "benchmark.scalings=[none]"))
-    m = res["metrics"]["none"]["adt"]  # T2: error 3 px-equivalents, within k = 4, 8, 16 only
-    assert m["average_pts_within_thresh"] == pytest.approx(0.6) and m["average_jaccard"] == pytest.approx(0.6)
-    assert m["occlusion_accuracy"] == 1.0 and m["pts_within_2"] == 0.0 and m["pts_within_4"] == 1.0
+                              "benchmark.subsets=[adt]", "benchmark.scalings=[none]", *switches))
+    m = res["metrics"]["none"]["adt"]
+    for k, v in want.items():
+        assert m[k] == pytest.approx(v), (case, k)
     assert res["metrics"]["none"]["average"] == m
 
 
@@ -124,19 +136,27 @@ def test_bad_inputs_are_reported_per_video(tmp_path):
     (root / "drivetrack" / "d1.npz").write_bytes(data[: len(data) // 2])  # truncated ground truth
     (root / "pstudio" / "p0.npz").unlink()  # missing ground truth (its prediction is there)
     (pred / "adt" / "a0.npz").write_bytes(b"not a zip")  # unreadable prediction
-    files = "{" + ",".join(f"{k}:[{','.join(v)}]" for k, v in NAMES.items()) + "}"  # the expected set
+    g = write_video(root / "adt" / "jpeg.npz", seed=9)  # undecodable video frames
+    with np.load(root / "adt" / "jpeg.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["images_jpeg_bytes"] = np.array([b"\xff\xd8 not a jpeg"] * 6)
+    np.savez(root / "adt" / "jpeg.npz", **arrays)
+    np.savez(pred / "adt" / "jpeg.npz", tracks_XYZ=g["tracks_XYZ"], visibility=g["visibility"])
+    names = {**NAMES, "adt": NAMES["adt"] + ["jpeg.npz"]}
+    files = "{" + ",".join(f"{k}:[{','.join(v)}]" for k, v in names.items()) + "}"  # the expected set
     proc = subprocess.run([sys.executable, "-m", "train.evaluate",
                            *_args(root, tmp_path / "out", f"predictions={pred}", f"benchmark.files={files}")],
                           cwd=REPO, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
     assert proc.returncode == 1
     res = json.loads((tmp_path / "out" / "results.json").read_text())
-    assert res["incomplete"] and res["videos"]["scored"] == 0 and res["videos"]["expected"] == 5
+    assert res["incomplete"] and res["videos"]["scored"] == 0 and res["videos"]["expected"] == 6
     reasons = {(f["subset"], f["name"]): f["reason"] for f in res["videos"]["failed"]}
     assert "unreadable prediction" in reasons[("adt", "a0")]
     assert "tracks_XYZ has shape (6, 5, 3), expected (6, 20, 3)" in reasons[("adt", "a1")]
     assert "NaN/inf" in reasons[("drivetrack", "d0")]
     assert "unreadable ground truth" in reasons[("drivetrack", "d1")]
     assert "missing ground truth" in reasons[("pstudio", "p0")]
+    assert "undecodable JPEG" in reasons[("adt", "jpeg")]
     for key in reasons:
         assert f"FAILED {key[0]}/{key[1]}" in proc.stderr
     assert res["metrics"] == {}
@@ -200,7 +220,12 @@ def test_two_ranks_give_the_results_of_one(tmp_path, monkeypatch):
                               env={**env, "WORLD_SIZE": "2", "RANK": str(r), "LOCAL_RANK": str(r),
                                    "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": port},
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for r in range(2)]
-    outs = [p.communicate(timeout=240) for p in procs]
+    try:
+        outs = [p.communicate(timeout=240) for p in procs]
+    finally:
+        for p in procs:  # a hung rank must not outlive the test
+            if p.poll() is None:
+                p.kill()
     assert [p.returncode for p in procs] == [0, 0], outs
     assert "[rank 0/2] 2 videos" in outs[0][0] and "[rank 1/2] 1 videos" in outs[1][0]
     a = json.loads((tmp_path / "one" / "results.json").read_text())
@@ -229,3 +254,34 @@ def test_query_rule_on_a_known_motion():
     cam, vis = answer_queries(pred, q, tol=0.03)
     assert cam[:, 0] == pytest.approx(tracks[:, 2, 3] - np.array([[0.1 * t, 0, 0] for t in range(s)]))
     assert vis.shape == (3, 3) and vis[2, 2] and vis[0, 0]
+
+
+def test_checkpoint_hash_and_a_video_that_cannot_be_predicted(tmp_path):
+    import hashlib
+
+    import torch
+
+    from model import build_model
+    from model import checkpoint as ckpt_io
+
+    torch.manual_seed(0)
+    ckpt = tmp_path / "tiny.safetensors"
+    ckpt_io.save(build_model("tiny"), ckpt)
+    root = tmp_path / "gt"
+    write_release(root, {"adt": ["a0.npz"]})
+    out = tmp_path / "out"
+    args = _args(root, out, f"ckpt={ckpt}", "device=cpu", "benchmark.long_side=28", "benchmark.subsets=[adt]",
+                 "benchmark.files={adt:[a0.npz,gone.npz]}")
+    res = evaluate.main(args)
+    assert res["checkpoint"]["sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    assert res["checkpoint"]["path"] == str(ckpt) and res["producer"]["checkpoint"] == res["checkpoint"]
+    assert res["incomplete"] and res["videos"]["scored"] == 1
+    (fail,) = res["videos"]["failed"]
+    assert fail["name"] == "gone" and fail["stage"] == "predict" and "missing ground truth" in fail["reason"]
+    assert "sha256 " + res["checkpoint"]["sha256"] in (out / "results.md").read_text()
+    # predictions of another checkpoint in out/ are not mixed with this one's
+    other = tmp_path / "other.safetensors"
+    torch.manual_seed(1)
+    ckpt_io.save(build_model("tiny"), other)
+    with pytest.raises(SystemExit, match="another checkpoint"):
+        evaluate.main([a if not a.startswith("ckpt=") else f"ckpt={other}" for a in args])

@@ -35,7 +35,6 @@ maps each table row to its tracks array.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 
@@ -43,7 +42,7 @@ from pipeline import shards as shard_io
 from train.metrics import (aggregate_von_mises, metric_intrinsics, pose_auc, tapvid3d, video_depth, von_mises_video,
                            world_to_camera, worldtrack)
 
-from .core import BadInput, Benchmark, Video, check_array, fmt
+from .core import BadInput, Benchmark, Video, check_array
 from .tracks import depth_test_visibility
 
 VM_KEYS = ("fg_dynamic", "fg_dynamic_edge_filtered", "bg_dynamic", "fg_initial")
@@ -157,11 +156,12 @@ def table4(rows: dict, paper: dict | None = None, alignment_label: str = "") -> 
     lines = ["| Model | VM^fg dynamic (↓) raw / edge-filtered | VM^bg dynamic (↓) | VM^fg initial (↓) | AJ (↑) | APD (↑) |",
              "|---|---|---|---|---|---|"]
     for name, agg in rows.items():
-        vm = agg["vm"]
+        vm = agg.get("vm", agg)  # nested (shard evaluation) or flat (benchmark results)
         lines.append(f"| {name}{alignment_label} | {_f(vm.get('fg_dynamic'))} / {_f(vm.get('fg_dynamic_edge_filtered'))} "
                      f"| {_f(vm.get('bg_dynamic'))} | {_f(vm.get('fg_initial'))} "
                      f"| {_f(agg['average_jaccard'], 2, 100)} | {_f(agg['average_pts_within_thresh'], 2, 100)} |")
-    gt = rows[next(iter(rows))]["vm"]
+    first = rows[next(iter(rows))]
+    gt = first.get("vm", first)
     lines.append(f"| ground truth (noise floor) | {_f(gt.get('fg_dynamic_gt'))} / N/A | {_f(gt.get('bg_dynamic_gt'))} "
                  "| 0 | 100.00 | 100.00 |")
     for name, v in ((paper or {}).get("rows") or {}).items():
@@ -192,8 +192,9 @@ def details(rows: dict) -> list[str]:
                      f"| {_f(agg['auc@3'], 2, 100)} | {_f(agg['auc@30'], 2, 100)} |")
     lines += ["", "VM: von Mises equivalent Green-Lagrange strain (paper App. A; choices in train/metrics/deformation.py). "
               "AJ / APD / OA: TAPVid-3D (3D-AJ, APD, occlusion accuracy; %), depth-test visibility. EPE / APD_3D: "
-              "WorldTrack with global median scale over all frames (not St4RTrack's 64-frame protocol). "
-              "Depth: median-aligned per video. AUC in %.", ""]
+              "WorldTrack metrics with global median scale over all frames of the clip, EPE dyn averaged over the videos "
+              "with moving tracks: not the WorldTrack benchmark's protocol (64 frames, St4RTrack divisor: "
+              "benchmark=worldtrack). Depth: median-aligned per video. AUC in %.", ""]
     return lines
 
 
@@ -232,6 +233,7 @@ def predict_arrays(model, sample: dict, grouping: dict | None, seed: int = 0) ->
         arrays["tracks_adaptive"] = tr[0].float().cpu().numpy()
         arrays["grouping_clusters"] = np.int64(res.num_clusters[0])
         arrays["grouping_noise_fraction"] = np.float64(res.noise_fraction[0])
+        arrays["grouping_backend"] = np.array(str(res.backend))  # a '<U' array: no pickle
     return arrays
 
 
@@ -350,15 +352,21 @@ class KubricRigid(Benchmark):
         for row, key in self.cfg["rows"].items():
             if key in arrays:
                 rows[row] = score_video({**{k: arrays[k] for k in PRED_KEYS}, "tracks": arrays[key]}, sample, **kw)
-        extra = {k: arrays[k].item() for k in ("grouping_clusters", "grouping_noise_fraction") if k in arrays}
+        extra = {k.removeprefix("grouping_"): arrays[k].item()
+                 for k in ("grouping_clusters", "grouping_noise_fraction", "grouping_backend")
+                 if k in arrays}
         return {"rows": rows, **({"grouping": extra} if extra else {})}
 
     def aggregate(self, records: list[dict]) -> dict:
+        """``metrics[alignment][row][metric]``: the VM scores (``fg_dynamic``, ``fg_dynamic_edge_filtered``,
+        ``bg_dynamic``, ``fg_initial``, the GT floor ``fg_dynamic_gt`` / ``bg_dynamic_gt``), AJ / APD / OA
+        and the extras as numbers; ``vm_detail`` keeps the segment counts."""
         rows = {}
         for row in self.cfg["rows"]:
             per = [r["rows"][row] for r in records if row in r["rows"]]
             if per:
-                rows[row] = aggregate(per)
+                agg = aggregate(per)
+                rows[row] = {**agg.pop("vm"), **agg}
         return {str(self.cfg["alignment"]): rows}
 
     def table(self, results: dict) -> str:
