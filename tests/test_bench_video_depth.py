@@ -283,3 +283,30 @@ def test_predict_reads_frames_in_order_as_rgb(tmp_path):
     assert arrays["depth"].dtype == np.float32
     assert arrays["depth"][:, 0, 0].tolist() == [10.5, 20.5, 30.5]
     bench.check_prediction(core.Video("kitti", "2011_09_26_drive_0002_sync_02", None), arrays)
+
+
+def test_predict_half_round_trip_and_resume(tmp_path, capsys):
+    import cv2
+
+    root, out = tmp_path / "data", tmp_path / "out"
+    for name in ("alley_1", "cave_2"):
+        write_sequence(root, "sintel", name, [np.full((8, 12), 4.0 + t) for t in range(3)])
+        for t in range(3):
+            p = root / "sintel/training/final" / name / f"frame_{t + 1:04d}.png"
+            p.parent.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(p), np.full((8, 12, 3), 40 * (t + 1), np.uint8))
+    args = ["benchmark=video_depth", f"benchmark.root={root}", "ckpt=none", "model=tiny", "device=cpu",
+            "benchmark.long_side=28", "benchmark.split=folder", "benchmark.subsets=[sintel]", f"out={out}",
+            "benchmark.workers=1"]
+    res = evaluate.main(args)
+    assert not res["incomplete"] and res["videos"]["scored"] == 2 and res["checkpoint"]["random_weights"]
+    d = core.load_npz(out / "predictions/sintel/alley_1.npz")
+    assert set(d) == {"depth"} and d["depth"].shape[0] == 3 and d["depth"].dtype == np.float32
+    assert d["depth"].shape[1:] == (14, 28)  # the model's input size: long side 28, short side a multiple of 14
+    before = (out / "predictions/sintel/alley_1.npz").stat().st_mtime_ns
+    (out / "predictions/sintel/cave_2.npz").unlink()
+    capsys.readouterr()
+    again = evaluate.main(args)
+    assert "2 videos, 1 already predicted" in capsys.readouterr().out
+    assert (out / "predictions/sintel/alley_1.npz").stat().st_mtime_ns == before
+    assert again["metrics"] == res["metrics"]

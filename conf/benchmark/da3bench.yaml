@@ -5,6 +5,7 @@ root: null              # required: DA3's workspace/benchmark_dataset after `hf 
 subsets: [hiroom, eth3d, dtu64, 7scenes, scannetpp]   # Table 2's DTU pose column is DA3's dtu64 (pose-only DTU, 64 views)
 composition: da3        # da3: re-base on camera 0, pairs E_i^-1 E_j (DA3 compute_pose, this table) | vggt: E_i E_j^-1 (VGGT CO3D)
 max_frames: 100         # DA3 eval.max_frames: at most this many frames per scene, random.seed(42) sample, before inference (-1: all)
+long_side: 518          # predict half: frames resized like model.predict (long side 518, short side a multiple of 14)
 workers: null
 paper:
   table: "Table 2 (DA3Bench, Pose), sm4rt-paper.tex tab:DepthAnythingV3recon"

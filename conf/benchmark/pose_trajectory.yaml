@@ -3,6 +3,7 @@ name: pose_trajectory
 target: train.benchmarks.pose_trajectory:PoseTrajectory
 root: null              # required: MonST3R's data/ (sintel/, tum/, scannetv2/, bonn/) after its download and prepare_{tum,scannet,bonn}.py scripts
 subsets: [sintel, tum, scannet]   # + bonn (groundtruth_110.txt)
+long_side: 518          # predict half: frames resized like model.predict (long side 518, short side a multiple of 14)
 workers: null
 paper:
   table: "none: the paper prints no ATE/RPE table (MonST3R's camera-pose protocol, for comparison with the literature)"

@@ -5,6 +5,7 @@ root: null              # required: MonST3R's data/ after its download_{sintel,b
 split: full             # full: MonST3R's lists (Sintel all 23 training sequences, --full_seq; Bonn 5; KITTI 13 val drives) | pose14: Sintel's 14 pose sequences | folder: every sequence found under root (§3.1)
 subsets: [bonn, sintel, kitti]
 alignments: ["scale&shift"]   # per sequence: scale&shift (MonST3R lad2, default) | median | scale (CUT3R/4RC IRLS) | lstsq | none (metric) (§3.3)
+long_side: 518          # predict half: frames resized like model.predict (long side 518, short side a multiple of 14)
 workers: null           # scoring processes (null: min(cpu, 4)); each holds one sequence
 paper:
   table: "Table 1 (video depth), sm4rt-paper.tex tab:depth"

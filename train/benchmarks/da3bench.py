@@ -66,7 +66,8 @@ class DA3BenchPose(Benchmark):
                 "pairs": "all i < j; error = max(rotation geodesic, sign-invariant translation angle)",
                 "auc": "1-degree histogram to T, mean of the cumulative sum (calculate_auc_np)",
                 "aggregation": "per scene, mean over scenes; average = mean over subsets",
-                "reference": "ByteDance-Seed/Depth-Anything-3 @ 2c21ea8 bench/utils.py compute_pose, bench/evaluator.py"}
+                "reference": "ByteDance-Seed/Depth-Anything-3 @ 2c21ea8 bench/utils.py compute_pose, bench/evaluator.py",
+                "predict_long_side": int(self.cfg.get("long_side", 518))}
 
     def predict(self, model, video: Video) -> dict:
         files, _ = self._gt(video)

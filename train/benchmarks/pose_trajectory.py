@@ -123,7 +123,8 @@ class PoseTrajectory(Benchmark):
                 "alignment": "Sim(3) Umeyama of the predicted camera centres to the GT (evo align=True, correct_scale=True)",
                 "ate": "RMSE of the translation part", "rpe": "delta = 1 frame, RMSE of translation / rotation angle (deg)",
                 "aggregation": "plain mean over sequences (MonST3R calculate_averages)",
-                "reference": "Junyi42/monst3r @ 574cc77 dust3r/utils/vo_eval.py eval_metrics (evo 1.38 conventions)"}
+                "reference": "Junyi42/monst3r @ 574cc77 dust3r/utils/vo_eval.py eval_metrics (evo 1.38 conventions)",
+                "predict_long_side": int(self.cfg.get("long_side", 518))}
 
     def predict(self, model, video: Video) -> dict:
         try:

@@ -85,6 +85,7 @@ class VideoDepth(Benchmark):
             "aggregation": "per subset, mean over sequences weighted by valid pixels (depth_metric.ipynb)",
             "delta": "max(p/g, g/p) < 1.25 (strict), p clamped >= 1e-5",
             "reference": "Junyi42/monst3r @ 574cc77 dust3r/depth_eval.py depth_evaluation, depth_metric.ipynb",
+            "predict_long_side": int(c.get("long_side", 518)),
         }
 
     # -- predict half
