@@ -145,3 +145,14 @@ def test_dtu64_frame_count_and_missing_scene_are_reported(tmp_path):
     assert "sample of this scene has 36" in {f["name"]: f["reason"] for f in res["videos"]["failed"]}["scan24"]
     assert core.exit_code(res) == 1
     assert Path(tmp_path / "out/results.json").exists()
+
+
+def test_predict_half_writes_cameras_of_the_sampled_frames(tmp_path):
+    root, out = tmp_path / "bench", tmp_path / "out"
+    write_7scenes(root, "heads", random_w2c(4, 11))
+    res = evaluate.main(["benchmark=da3bench", f"benchmark.root={root}", "ckpt=none", "model=tiny", "device=cpu",
+                         "benchmark.long_side=28", "benchmark.subsets=[7scenes]", f"out={out}", "benchmark.workers=1"])
+    arrays = core.load_npz(out / "predictions/7scenes/heads.npz")
+    assert set(arrays) == {"cam2world"} and arrays["cam2world"].shape == (4, 4, 4)
+    assert res["videos"]["scored"] == 1 and res["videos"]["expected"] == 7  # the other scenes: no data here
+    assert 0.0 <= res["metrics"]["da3"]["7scenes"]["auc_30"] <= 1.0
