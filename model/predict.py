@@ -52,6 +52,8 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from pipeline import cli
+
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".webp", ".tif", ".tiff")
 VIDEO_EXTS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".gif")
@@ -61,25 +63,41 @@ VIDEO_EXTS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".gif")
 
 
 def load_config(name: str, argv: Sequence[str]) -> dict:
-    """``conf/<name>.yaml`` with ``key=value`` overrides (OmegaConf dotlist); unknown keys and
-    unset required values (``???``) are errors. Plain argument parsing instead of ``@hydra.main``
-    because ``data=PATH`` / ``model=tiny`` would clash with the ``conf/data`` / ``conf/model``
-    config groups of the trainer, and these commands want no Hydra output folders."""
+    """``conf/<name>.yaml`` with ``key=value`` overrides (OmegaConf dotlist); unknown keys, unset
+    required values (``???``), a checkpoint that does not exist and a CUDA device on a machine
+    without one end the command in one line (``pipeline.cli``) before anything loads. Plain
+    argument parsing instead of ``@hydra.main`` because ``data=PATH`` / ``model=tiny`` would clash
+    with the ``conf/data`` / ``conf/model`` config groups of the trainer, and these commands want
+    no Hydra output folders."""
     from omegaconf import OmegaConf
+    from omegaconf.errors import ConfigKeyError
 
     base = OmegaConf.load(CONF_DIR / f"{name}.yaml")
     OmegaConf.set_struct(base, True)
     bad = [a for a in argv if "=" not in a]
     if bad:
-        raise SystemExit(f"arguments must be key=value, got {bad} (see conf/{name}.yaml)")
-    try:
-        cfg = OmegaConf.merge(base, OmegaConf.from_dotlist(list(argv)))
-    except Exception as exc:  # omegaconf's ConfigKeyError etc.: show the user what is wrong
-        raise SystemExit(f"bad override: {exc}") from None
+        cli.fail(f"arguments must be key=value, got {bad} (see conf/{name}.yaml, e.g. ckpt=none)")
+    for arg in argv:  # one at a time, so the message names the key that is wrong
+        key = arg.partition("=")[0]
+        try:
+            OmegaConf.merge(base, OmegaConf.from_dotlist([arg]))
+        except ConfigKeyError:
+            cli.fail(cli.unknown_key_message(base, key))
+        except Exception as exc:  # a value of the wrong type for its key, unparsable text
+            cli.fail(f"bad override {arg!r}: {str(exc).splitlines()[0]}")
+    cfg = OmegaConf.merge(base, OmegaConf.from_dotlist(list(argv)))
     missing = sorted(OmegaConf.missing_keys(cfg))
     if missing:
-        raise SystemExit(f"missing required value(s): {', '.join(k + '=...' for k in missing)}")
-    return OmegaConf.to_container(cfg, resolve=True)
+        cli.fail(f"missing required value(s): {', '.join(k + '=...' for k in missing)} (see conf/{name}.yaml)")
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    if "device" in plain:
+        cli.check_device(plain["device"])
+    if "ckpt" in plain:
+        try:
+            resolve_checkpoint(plain["ckpt"])
+        except cli.UsageError as exc:
+            cli.fail(str(exc))
+    return plain
 
 
 def is_none(value: Any) -> bool:
@@ -103,6 +121,13 @@ RANDOM_BANNER = """
 """
 
 
+CKPT_KINDS = "a .safetensors file, a trainer step-*.pt, a run folder, the released sm4rt.pt, or ckpt=none (random weights)"
+
+
+class CheckpointNotFoundError(cli.UsageError, FileNotFoundError):
+    """``ckpt=`` names nothing that exists (or a folder without checkpoints)."""
+
+
 def _find_in_folder(folder: Path) -> Path:
     for d in (folder, folder / "checkpoints"):
         if not d.is_dir():
@@ -111,7 +136,20 @@ def _find_in_folder(folder: Path) -> Path:
             found = sorted(d.glob(pattern), key=lambda p: (p.stat().st_mtime, p.name))
             if found:
                 return found[-1]
-    raise FileNotFoundError(f"no stage-*.safetensors or step-*.pt in {folder} or {folder / 'checkpoints'}")
+    raise CheckpointNotFoundError(f"no stage-*.safetensors or step-*.pt in {folder} or {folder / 'checkpoints'}; "
+                                  f"pass ckpt=<{CKPT_KINDS}>")
+
+
+def resolve_checkpoint(ckpt: Any) -> Path | None:
+    """The file a ``ckpt=`` value names (``None`` for ckpt=none); the one place that checks it exists."""
+    if is_none(ckpt):
+        return None
+    path = Path(str(ckpt))
+    if path.is_dir():
+        return _find_in_folder(path)
+    if not path.is_file():
+        raise CheckpointNotFoundError(f"checkpoint ckpt={ckpt} does not exist; pass ckpt=<{CKPT_KINDS}>")
+    return path
 
 
 def load_model(ckpt: Any, model_cfg: Any = "giant", device: str | torch.device = "cpu", seed: int = 0):
@@ -126,11 +164,7 @@ def load_model(ckpt: Any, model_cfg: Any = "giant", device: str | torch.device =
         name = model.cfg.name if hasattr(model.cfg, "name") else str(model_cfg)
         print(RANDOM_BANNER.format(name=name), file=sys.stderr, flush=True)
         return model.to(device).eval(), {"kind": "random", "path": None, "model": str(name), "random_weights": True}
-    path = Path(str(ckpt))
-    if path.is_dir():
-        path = _find_in_folder(path)
-    if not path.exists():
-        raise FileNotFoundError(f"checkpoint {path} not found")
+    path = resolve_checkpoint(ckpt)
     if path.suffix == ".safetensors":
         from safetensors import safe_open
 
@@ -576,7 +610,10 @@ def main(argv: Sequence[str] | None = None) -> dict:
     if any(a in ("-h", "--help") for a in argv):
         print(__doc__)
         raise SystemExit(0)
-    return predict(load_config("predict", argv))
+    cfg = load_config("predict", argv)
+    if not Path(str(cfg["input"])).exists():
+        cli.fail(f"input={cfg['input']} does not exist; pass input=<a folder of frames or a video file>")
+    return predict(cfg)
 
 
 if __name__ == "__main__":

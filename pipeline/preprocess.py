@@ -7,10 +7,12 @@ is 1 when any scene failed (the report says which and why), 0 otherwise.
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from . import cli
 from .job import JobResult, run_job
 from .sample_data import ensure_builtin_sample
 
@@ -20,6 +22,10 @@ def resolve_config(cfg: DictConfig) -> dict:
     plain = OmegaConf.to_container(cfg, resolve=True)
     plain.pop("hydra", None)
     ds = plain["dataset"]
+    if ds.get("root") is not None and not Path(str(ds["root"])).exists():
+        instead = (" or leave dataset.root unset for the built-in sample" if ds.get("sample") else "")
+        raise cli.UsageError(f"dataset.root={ds['root']} does not exist; pass dataset.root=<the folder of "
+                             f"{ds['name']} as released, see README 'Data layout'>{instead}")
     if ds.get("root") is None:
         ds["root"] = str(ensure_builtin_sample(ds["name"], ds["sample"]))
         ds["builtin_sample"] = True
@@ -41,6 +47,7 @@ def summarise(result: JobResult) -> str:
 
 
 @hydra.main(config_path="../conf", config_name="preprocess", version_base="1.3")
+@cli.reporting
 def main(cfg: DictConfig) -> None:
     plain = resolve_config(cfg)
     progress = None
@@ -57,4 +64,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    cli.check_overrides("preprocess", sys.argv[1:])
     main()

@@ -12,6 +12,8 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
+from pipeline import cli
+
 from . import config as train_config
 from . import distributed
 
@@ -42,11 +44,14 @@ def main_plain(cfg: dict) -> dict:
 
 @hydra.main(config_path="../conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    main_plain(train_config.resolve(cfg))
+    cfg = train_config.resolve(cfg)
+    cli.check_device(cfg["trainer"].get("device", "auto"), "trainer.device")
+    main_plain(cfg)
 
 
 if __name__ == "__main__":
     if int(os.environ.get("RANK", "0")) != 0:
         # Only rank 0 lets Hydra write its output folder and logs.
         sys.argv += ["hydra.output_subdir=null", "hydra/job_logging=disabled", "hydra/hydra_logging=disabled"]
+    cli.check_overrides("train", sys.argv[1:])
     main()

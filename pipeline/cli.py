@@ -1,0 +1,145 @@
+"""Command-line mistakes end in one line: ``error: <what was wrong>; <what to pass instead>``.
+
+Shared by the entry points (``pipeline.preprocess``, ``train.run``, ``model.predict``,
+``train.evaluate``): they call these checks before any heavy work (Ray, datasets, models), so a
+newcomer's typo is the first and only thing printed, on stderr, with exit status 2.
+
+* ``check_overrides(config_name, argv)`` composes a Hydra config with the command's overrides and
+  translates Hydra's multi-line errors: an unknown config-group option lists the choices, an
+  unknown key names the nearest valid keys.
+* ``unknown_key_message(cfg, key)`` is the same message for the plain OmegaConf commands.
+* ``check_device(value, key)`` refuses ``cuda`` on a machine without a CUDA GPU.
+* ``reporting(fn)`` turns a ``UsageError`` raised inside ``fn`` into that one line.
+"""
+from __future__ import annotations
+
+import difflib
+import functools
+import re
+import sys
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+
+
+class UsageError(Exception):
+    """The command asks for something that cannot be done; the message says what to pass instead."""
+
+
+def fail(message: str, status: int = 2) -> None:
+    """Print ``error: message`` (one line) on stderr and exit."""
+    print(f"error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
+    raise SystemExit(status)
+
+
+def reporting(fn: Callable) -> Callable:
+    """Decorator: a ``UsageError`` escaping ``fn`` becomes the one-line error and exit status 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except UsageError as exc:
+            fail(str(exc))
+
+    return wrapper
+
+
+def _suggest(word: str, choices: Sequence[str]) -> str:
+    close = difflib.get_close_matches(word, list(choices), n=2, cutoff=0.6)
+    return f"did you mean {' or '.join(close)}? " if close else ""
+
+
+def unknown_key_message(cfg: Any, key: str) -> str:
+    """``unknown key 'a.b'; did you mean a.c? (keys of a: ...)`` for an OmegaConf config."""
+    from omegaconf import DictConfig, OmegaConf
+
+    parts = key.split(".")
+    node, depth = cfg, 0
+    for part in parts[:-1]:  # the deepest existing parent of the key
+        child = OmegaConf.select(node, part, default=None) if isinstance(node, DictConfig) else None
+        if not isinstance(child, DictConfig):
+            break
+        node, depth = child, depth + 1
+    prefix = ".".join(parts[:depth])
+    keys = [f"{prefix}.{k}" if prefix else str(k) for k in node.keys()] if isinstance(node, DictConfig) else []
+    where = f"keys of {prefix}" if prefix else "top-level keys"
+    return f"unknown key {key!r}; {_suggest(key, keys)}({where}: {', '.join(sorted(keys))})"
+
+
+def group_choices(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+
+
+def _first_line(exc: BaseException) -> str:
+    return next((line for line in str(exc).splitlines() if line.strip()), type(exc).__name__)
+
+
+def check_overrides(config_name: str, argv: Sequence[str]) -> None:
+    """Compose ``conf/<config_name>.yaml`` with the command line's overrides; any mistake ends the
+    process with one line. Command lines with Hydra flags (``--cfg``, ``-m``, ``--help``, ...)
+    are left to Hydra, and so are ``hydra.*`` / ``hydra/*`` overrides."""
+    if any(a.startswith("-") for a in argv):
+        return
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException, MissingConfigException
+
+    parser = OverridesParser.create()
+    mine = []
+    for arg in argv:
+        try:
+            (override,) = parser.parse_overrides([arg])
+        except HydraException as exc:
+            fail(f"cannot read the override {arg!r}: {_first_line(exc)} (write key=value, e.g. dataset.root=/data)")
+        if not override.key_or_group.startswith("hydra"):
+            mine.append((arg, override))
+    overrides = [a for a, _ in mine]
+
+    def compose_with(ovs):
+        GlobalHydra.instance().clear()
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            return compose(config_name, overrides=list(ovs))
+
+    try:
+        compose_with(overrides)
+        return
+    except MissingConfigException as exc:
+        match = re.search(r"Could not find '([^']+)/([^'/]+)'", str(exc))
+        if match and exc.options:
+            group, name = match.groups()
+            fail(f"unknown {group} {name!r}; {_suggest(name, exc.options)}"
+                 f"(choices: {', '.join(f'{group}={o}' for o in exc.options)})")
+        fail(_first_line(exc))
+    except HydraException as exc:
+        match = re.search(r"Could not (?:override|delete) '([^']+)'", str(exc))
+        if not match:
+            fail(_first_line(exc))
+        key = match.group(1)
+        rest = [a for a, o in mine if o.key_or_group != key]
+        try:
+            base = compose_with(rest)
+        except HydraException:
+            base = compose_with([a for a, o in mine if "." not in o.key_or_group and (CONF_DIR / o.key_or_group).is_dir()])
+        fail(unknown_key_message(base, key))
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def check_device(value: Any, key: str = "device") -> None:
+    """``cuda``/``cuda:N`` needs a CUDA GPU that torch can use; say so before anything loads."""
+    text = str(value).strip().lower()
+    if not text.startswith("cuda"):
+        return
+    import torch
+
+    if not torch.cuda.is_available():
+        build = "a CPU-only build" if torch.version.cuda is None else f"CUDA {torch.version.cuda}"
+        fail(f"{key}={value}, but torch {torch.__version__} ({build}) sees no CUDA GPU on this machine; "
+             f"pass {key}=cpu (or {key}=auto: the GPU when there is one)")
+    index = text.partition(":")[2]
+    if index.isdigit() and int(index) >= torch.cuda.device_count():
+        fail(f"{key}={value}, but this machine has {torch.cuda.device_count()} CUDA device(s); "
+             f"pass {key}=cuda:0 .. cuda:{torch.cuda.device_count() - 1}")
