@@ -1,6 +1,6 @@
 """Cluster files are parsed and checked: every entry point and config they name exists and
-their Hydra overrides compose (`--cfg job`), scripts are valid bash, the image installs every
-dependency the project declares."""
+their Hydra overrides compose (`--cfg job`), scripts are valid bash, the one lock pins every
+dependency the project declares and the image, CI and `make` install from it."""
 import re
 import shlex
 import subprocess
@@ -81,12 +81,41 @@ def test_train_launcher_help_resolves():
         _compose(module, [])
 
 
-def test_image_installs_every_declared_dependency():
+def _canonical(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()  # PEP 503: PyYAML == pyyaml, typing_extensions == typing-extensions
+
+
+def _lock() -> dict[str, str]:
+    pins = {}
+    for line in (ROOT / "requirements.lock").read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            name, sep, version = line.partition("==")
+            assert sep and version and " " not in line, f"requirements.lock: not an exact pin: {line!r}"
+            pins[_canonical(name)] = version
+    return pins
+
+
+def test_one_lock_pins_every_declared_dependency():
+    """requirements.lock is complete for the project with all extras, pins the torch the README
+    names (without a +cpu label, so the CUDA build satisfies it too), pulls no CUDA wheels and
+    leaves the project itself out; no second constraints file exists."""
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    dockerfile = (INFRA / "docker" / "Dockerfile").read_text().lower()
-    pinned = {line.split("==")[0].lower() for line in (INFRA / "docker" / "constraints.txt").read_text().splitlines()
-              if "==" in line}
-    for dep in project["dependencies"] + project["optional-dependencies"]["dev"]:
-        name = re.split(r"[<>=\[ ]", dep, maxsplit=1)[0].lower()
-        assert name in dockerfile, f"Dockerfile does not install {name}"
-        assert name == "torch" or name in pinned, f"constraints.txt does not pin {name}"
+    pins = _lock()
+    declared = project["dependencies"] + [d for extra in project["optional-dependencies"].values() for d in extra]
+    for dep in declared:
+        name = _canonical(re.split(r"[<>=\[ ;]", dep, maxsplit=1)[0])
+        assert name in pins, f"requirements.lock does not pin {name} (run make lock)"
+    assert pins["torch"] == "2.13.0"
+    assert not [n for n in pins if n.startswith("nvidia-") or n == "triton"]
+    assert _canonical(project["name"]) not in pins
+    assert sorted(p.name for p in ROOT.rglob("constraints*.txt") if ".venv" not in p.parts) == []
+
+
+def test_image_ci_and_make_install_from_the_lock():
+    dockerfile = (INFRA / "docker" / "Dockerfile").read_text()
+    assert "COPY requirements.lock" in dockerfile and "pip install -r requirements.lock" in dockerfile
+    assert "torch==" + _lock()["torch"] in dockerfile
+    makefile = (ROOT / "Makefile").read_text()
+    assert "-c $(LOCK)" in makefile and "LOCK := requirements.lock" in makefile
+    ci = [l for l in (ROOT / ".ci" / "run").read_text().splitlines() if l.strip() and not l.startswith("#")]
+    assert ci[-1] == "exec make test"

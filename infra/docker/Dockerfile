@@ -10,14 +10,12 @@ RUN apt-get update && apt-get install -y --no-install-recommends \
     && python3 -m venv $VIRTUAL_ENV
 
 WORKDIR /opt/sm4rt
-# Dependencies first (cached layer): the CUDA build of torch, then the pinned versions CI tests.
-COPY infra/docker/constraints.txt infra/docker/constraints.txt
+# Dependencies first (cached layer): the CUDA build of torch, then every other package at the
+# version of the repository's one lock (requirements.lock, `make lock`), as make run/test and CI.
+COPY requirements.lock requirements.lock
 RUN pip install --upgrade pip \
     && pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cu128 \
-    && pip install -c infra/docker/constraints.txt \
-        numpy scipy webdataset "ray[default]" hydra-core omegaconf opencv-python-headless pillow tifffile \
-        mcap tqdm entmax safetensors protobuf crc32c scikit-learn pyyaml tensorboard pytest pytest-timeout \
-        hydra-submitit-launcher submitit
+    && pip install -r requirements.lock
 COPY . .
 RUN pip install --no-deps -e . && python -c "import pipeline, model, train"
 
