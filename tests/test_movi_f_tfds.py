@@ -294,8 +294,9 @@ def test_find_dir_and_shards(tmp_path):
     for root in (FIXTURE_ROOT, FIXTURE_ROOT / "movi_f", FIXTURE_ROOT / "movi_f/128x128", DATA_DIR):
         assert mf.find_movi_f_dir(root, "128x128") == DATA_DIR
     assert mf.find_movi_f_dir(FIXTURE_ROOT, "128x128", "1.0.0") == DATA_DIR
-    with pytest.raises(FileNotFoundError, match="512x512"):
-        mf.find_movi_f_dir(FIXTURE_ROOT)  # default config is 512x512, not in the fixture
+    assert mf.find_movi_f_dir(FIXTURE_ROOT) == DATA_DIR  # no config named: the only one present
+    with pytest.raises(FileNotFoundError, match=r"'512x512' not found .* holds 128x128; pass dataset.config=128x128"):
+        mf.find_movi_f_dir(FIXTURE_ROOT, "512x512")
     with pytest.raises(FileNotFoundError):
         mf.find_movi_f_dir(FIXTURE_ROOT, "128x128", "2.0.0")
     train = mf.list_movi_f_shards(FIXTURE_ROOT, "train", "128x128")
@@ -335,6 +336,46 @@ def test_other_configs_and_default_template(tmp_path):
     (tmp_path / "movi_f/512x512/1.0.0/movi_f-train.tfrecord-00001-of-00002").unlink()
     with pytest.raises(FileNotFoundError, match="00001-of-00002"):
         mf.list_movi_f_shards(tmp_path, "train", "512x512")
+
+
+def _copy_config(root: Path, config: str) -> Path:
+    """The genuine 128x128 TFDS folder, filed under another configuration's name."""
+    d = root / "movi_f" / config / "1.0.0"
+    shutil.copytree(DATA_DIR, d)
+    return d
+
+
+def test_config_chosen_from_what_is_there(tmp_path, capsys):
+    """Only one configuration downloaded (the common case): it is used, and the log says so;
+    several: the requested one, else an error listing them with the override to pass."""
+    only = tmp_path / "only"
+    shutil.copytree(FIXTURE_ROOT, only)
+    assert mf.choose_config(only) == ("128x128", f"dataset.config not set: using 128x128, the only "
+                                                 f"configuration in {only / 'movi_f'}")
+    assert mf.choose_config(only / "movi_f") [0] == "128x128"
+    assert mf.choose_config(only / "movi_f/128x128") == ("128x128", None)  # the path names it
+    assert mf.choose_config(only / "movi_f/128x128/1.0.0") == ("128x128", None)
+    source = mf.MoviFSource(only, mf.KubricOptions(long_side=56), config=None)
+    refs = source.list_scenes()
+    assert len(refs) == 3 and "using 128x128, the only configuration" in capsys.readouterr().out
+    sample = next(source.convert(refs[0]))  # the tasks find the same configuration
+    assert sample.meta["dataset"] == "movi_f" and max(sample.rgb.shape[1:3]) == 56
+
+    several = tmp_path / "several"
+    _copy_config(several, "128x128")
+    d256 = _copy_config(several, "256x256")
+    assert mf.find_movi_f_dir(several, "256x256") == d256
+    assert mf.choose_config(several, "128x128") == ("128x128", None)
+    with pytest.raises(mf.MoviFConfigError, match=r"holds the configurations 128x128, 256x256; "
+                                                  r"pass one of dataset.config=128x128, dataset.config=256x256"):
+        mf.choose_config(several)
+    with pytest.raises(mf.MoviFConfigError, match=r"'512x512' not found in .*several/movi_f, which holds "
+                                                  r"128x128, 256x256; pass dataset.config=128x128, dataset.config=256x256"):
+        mf.MoviFSource(several, mf.KubricOptions(), config="512x512").list_scenes()
+    with pytest.raises(mf.MoviFConfigError, match=r"version '2.0.0' .* holds 1.0.0; pass dataset.version=1.0.0"):
+        mf.find_movi_f_dir(several, "256x256", "2.0.0")
+    with pytest.raises(mf.MoviFConfigError, match="no TFDS movi_f data under dataset.root"):
+        mf.choose_config(tmp_path / "empty")
 
 
 def test_spec_shapes_follow_features_json(tmp_path):

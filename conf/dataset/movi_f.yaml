@@ -2,7 +2,7 @@
 # or movi_f/, movi_f/<config>/ or the version folder itself. Read without TensorFlow.
 name: movi_f
 root: null                      # required: there is no built-in TFDS sample
-config: 512x512                 # 128x128, 256x256 or 512x512
+config: null                    # 128x128, 256x256 or 512x512; null = the only one present (name one when there are several)
 version: null                   # null = the highest version present (1.0.0)
 splits: null                    # [train], [validation] or null = both
 alignment:                      # the same Procrustes checks as dataset=kubric

@@ -22,7 +22,7 @@ def _movi_f(cfg):
 
     ds = cfg["dataset"]
     return MoviFSource(ds["root"], KubricOptions.from_config({**ds, "resolution": cfg["resolution"]}),
-                       config=ds.get("config", "512x512"), version=ds.get("version"), splits=ds.get("splits"))
+                       config=ds.get("config"), version=ds.get("version"), splits=ds.get("splits"))
 
 
 def _window_options(cfg, **defaults):

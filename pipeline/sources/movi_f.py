@@ -42,6 +42,7 @@ from typing import Any, Iterator, Literal, Sequence
 import cv2
 import numpy as np
 
+from ..cli import UsageError
 from ..shards import Sample
 from .base import SceneError, SceneRef
 from .kubric import KubricOptions, convert_kubric_scene
@@ -65,6 +66,7 @@ __all__ = [
     "RecordRange",
     "MoviFRecord",
     "TfdsExampleDecoder",
+    "choose_config",
     "find_movi_f_dir",
     "load_dataset_info",
     "list_movi_f_shards",
@@ -446,35 +448,82 @@ class RecordRange:
 _VERSION_RE = re.compile(r"^\d+\.\d+\.\d+$")
 
 
-def find_movi_f_dir(root: str | os.PathLike, config: str = "512x512",
+class MoviFConfigError(UsageError, FileNotFoundError):
+    """``dataset.root`` / ``dataset.config`` do not name a TFDS movi_f data directory; the message
+    lists what was found and the override to pass."""
+
+
+def _versions(folder: Path) -> list[Path]:
+    """Version folders (``1.0.0``) holding dataset_info.json, lowest first."""
+    if not folder.is_dir():
+        return []
+    return sorted((p for p in folder.iterdir() if _VERSION_RE.match(p.name) and (p / "dataset_info.json").is_file()),
+                  key=lambda p: tuple(int(x) for x in p.name.split(".")))
+
+
+def found_configs(root: str | os.PathLike) -> tuple[Path | None, list[str]]:
+    """(folder holding the configuration folders, their names) for a TFDS data dir or ``movi_f/``."""
+    root = Path(root)
+    for base in (root / "movi_f", root):
+        if base.is_dir():
+            names = sorted(p.name for p in base.iterdir() if p.is_dir() and _versions(p))
+            if names:
+                return base, names
+    return None, []
+
+
+def choose_config(root: str | os.PathLike, config: str | None = None) -> tuple[str, str | None]:
+    """(configuration to read, a note for the log when it was chosen for the user).
+
+    ``config=None`` takes the only configuration present (a common download holds only
+    ``128x128``); with several present, or a requested one missing, the error lists what is
+    there and the ``dataset.config=`` to pass. A ``root`` that is a configuration or version
+    folder fixes the configuration itself."""
+    root = Path(root)
+    if (root / "dataset_info.json").is_file():
+        return root.parent.name, None
+    if _versions(root):
+        return root.name, None
+    base, names = found_configs(root)
+    if not names:
+        raise MoviFConfigError(
+            f"no TFDS movi_f data under dataset.root={root} (looked for <root>/movi_f/<config>/<version>/"
+            f"dataset_info.json and the same below <root>); pass dataset.root=<the TFDS data dir>")
+    choices = ", ".join(f"dataset.config={n}" for n in names)
+    if config is None:
+        if len(names) == 1:
+            return names[0], f"dataset.config not set: using {names[0]}, the only configuration in {base}"
+        raise MoviFConfigError(f"{base} holds the configurations {', '.join(names)}; pass one of {choices}")
+    if config not in names:
+        raise MoviFConfigError(f"configuration {config!r} not found in {base}, which holds {', '.join(names)}; "
+                               f"pass {choices}")
+    return config, None
+
+
+def find_movi_f_dir(root: str | os.PathLike, config: str | None = None,
                     version: str | None = None) -> Path:
     """The TFDS data directory ``.../movi_f/<config>/<version>``.
 
     ``root`` may be that directory itself (it holds dataset_info.json), or the TFDS
-    ``data_dir`` holding ``movi_f/``, or ``movi_f/``, or ``movi_f/<config>/``. ``version=None``
-    picks the highest version present.
+    ``data_dir`` holding ``movi_f/``, or ``movi_f/``, or ``movi_f/<config>/``. ``config=None``
+    takes the only configuration present (``choose_config``); ``version=None`` picks the
+    highest version present.
     """
     root = Path(root)
     if (root / "dataset_info.json").is_file():
         return root
-    candidates = [root / "movi_f" / config, root / config, root]
-    for c in candidates:
-        if not c.is_dir():
-            continue
-        if version is not None:
-            if (c / version / "dataset_info.json").is_file():
-                return c / version
-            continue
-        versions = sorted(
-            (p for p in c.iterdir() if _VERSION_RE.match(p.name)
-             and (p / "dataset_info.json").is_file()),
-            key=lambda p: tuple(int(x) for x in p.name.split(".")))
-        if versions:
+    config, _ = choose_config(root, config)
+    for c in (root / "movi_f" / config, root / config, root):
+        versions = _versions(c)
+        if version is None and versions:
             return versions[-1]
-    raise FileNotFoundError(
-        f"no TFDS movi_f data directory for config {config!r}"
-        f"{'' if version is None else f' version {version!r}'} under {root} (looked for "
-        f"<root>/movi_f/{config}/<version>/dataset_info.json and the same below <root>)")
+        if version is not None and (c / version / "dataset_info.json").is_file():
+            return c / version
+        if versions:  # the configuration folder, without the requested version
+            raise MoviFConfigError(f"version {version!r} of movi_f {config} not found in {c}, which holds "
+                                   f"{', '.join(v.name for v in versions)}; pass dataset.version={versions[-1].name} "
+                                   f"(or dataset.version=null: the highest)")
+    raise MoviFConfigError(f"no TFDS movi_f data directory for config {config!r} under {root}")
 
 
 def _shard_filename(template: str, name: str, split: str, file_format: str, index: int,
@@ -485,7 +534,7 @@ def _shard_filename(template: str, name: str, split: str, file_format: str, inde
             .replace("{SHARD_INDEX}", f"{index:05d}").replace("{NUM_SHARDS}", f"{num:05d}"))
 
 
-def load_dataset_info(root: str | os.PathLike, config: str = "512x512",
+def load_dataset_info(root: str | os.PathLike, config: str | None = None,
                       version: str | None = None) -> TfdsDatasetInfo:
     """Read dataset_info.json and features.json; shard file names are derived like TFDS does
     (``filepathTemplate``, default ``{DATASET}-{SPLIT}.{FILEFORMAT}-{SHARD_X_OF_Y}`` with
@@ -514,7 +563,7 @@ def load_dataset_info(root: str | os.PathLike, config: str = "512x512",
                            info.get("version", data_dir.name), file_format, splits, features)
 
 
-def list_movi_f_shards(root: str | os.PathLike, split: str, config: str = "512x512",
+def list_movi_f_shards(root: str | os.PathLike, split: str, config: str | None = None,
                        version: str | None = None) -> list[ShardInfo]:
     """The shards of one split with their record counts (one task per shard, or see
     :func:`record_ranges`)."""
@@ -745,19 +794,22 @@ class MoviFSource:
 
     name = "movi_f"
 
-    def __init__(self, root, options: KubricOptions, config: str = "512x512", version: str | None = None,
+    def __init__(self, root, options: KubricOptions, config: str | None = None, version: str | None = None,
                  splits: Sequence[str] | None = None):
         self.root, self.options, self.config, self.version = root, options, config, version
         self.splits = splits
         self._decoder = None
 
     def list_scenes(self) -> list[SceneRef]:
-        info = load_dataset_info(self.root, self.config, self.version)
+        config, note = choose_config(self.root, self.config)
+        if note:
+            print(note, flush=True)
+        info = load_dataset_info(self.root, config, self.version)
         refs = []
         for split in sorted(info.splits):
             if self.splits and split not in self.splits:
                 continue
-            for shard in list_movi_f_shards(self.root, split, self.config, self.version):
+            for shard in list_movi_f_shards(self.root, split, config, self.version):
                 stem = f"{shard.shard_index:05d}"
                 try:
                     offsets = [off for off, _ in index_records(shard.path)]
