@@ -13,12 +13,15 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from . import cli
-from .job import JobResult, run_job
-from .sample_data import ensure_builtin_sample
+
+# The job's modules (OpenCV, SciPy, Ray) are imported inside: a mistake in the command line is
+# reported before they load (pipeline.cli).
 
 
 def resolve_config(cfg: DictConfig) -> dict:
     """Plain-dict config with the built-in sample made and selected when no root is given."""
+    from .sample_data import ensure_builtin_sample
+
     plain = OmegaConf.to_container(cfg, resolve=True)
     plain.pop("hydra", None)
     ds = plain["dataset"]
@@ -33,7 +36,8 @@ def resolve_config(cfg: DictConfig) -> dict:
     return plain
 
 
-def summarise(result: JobResult) -> str:
+def summarise(result) -> str:
+    """The closing lines of the job for a ``pipeline.job.JobResult``."""
     lines = [f"{result.count('written')} scenes written, {result.count('filtered')} filtered, "
              f"{result.failed} failed; {sum(p['samples'] for p in result.shards)} samples in "
              f"{len(result.shards)} shards ({sum(p['bytes'] for p in result.shards) / 1e6:.1f} MB)"]
@@ -49,6 +53,8 @@ def summarise(result: JobResult) -> str:
 @hydra.main(config_path="../conf", config_name="preprocess", version_base="1.3")
 @cli.reporting
 def main(cfg: DictConfig) -> None:
+    from .job import run_job
+
     plain = resolve_config(cfg)
     progress = None
     if plain.get("progress", True):
