@@ -10,6 +10,8 @@ TORCH_VERSION ?= 2.13.0
 TORCH_INDEX ?=
 LOCK := requirements.lock
 EXTRAS := dev
+# The lock covers every extra of pyproject.toml (read when `make lock` runs).
+LOCK_EXTRAS ?= $(shell $(PYTHON) -c 'import tomllib; print(",".join(tomllib.load(open("pyproject.toml", "rb"))["project"]["optional-dependencies"]))')
 # Inside the venv: reinstall only when the lock or pyproject.toml is newer than this file.
 STAMP := $(VENV)/.installed
 PY := $(VENV)/bin/python
@@ -45,7 +47,7 @@ lock:
 	$(PYTHON) -m venv "$$tmp/venv"; \
 	"$$tmp/venv/bin/python" -m pip install -q --disable-pip-version-check \
 	    $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) torch==$(TORCH_VERSION); \
-	"$$tmp/venv/bin/python" -m pip install -q --disable-pip-version-check ".[$(EXTRAS),slurm]"; \
+	"$$tmp/venv/bin/python" -m pip install -q --disable-pip-version-check ".[$(LOCK_EXTRAS)]"; \
 	{ echo "# The one lock of this repository (make run/test, .ci/run, infra/docker/Dockerfile)."; \
 	  echo "# Regenerate with: make lock   (resolves pyproject.toml afresh with $(PYTHON) = $$("$$tmp/venv/bin/python" -V | cut -d' ' -f2), CPU torch)"; \
 	  "$$tmp/venv/bin/python" -m pip freeze --disable-pip-version-check --exclude sm4rt-platform \

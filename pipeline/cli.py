@@ -94,7 +94,7 @@ def check_overrides(config_name: str, argv: Sequence[str]) -> None:
             (override,) = parser.parse_overrides([arg])
         except HydraException as exc:
             fail(f"cannot read the override {arg!r}: {_first_line(exc)} (write key=value, e.g. dataset.root=/data)")
-        if not override.key_or_group.startswith("hydra"):
+        if override.key_or_group != "hydra" and not override.key_or_group.startswith(("hydra.", "hydra/")):
             mine.append((arg, override))
     overrides = [a for a, _ in mine]
 

@@ -151,8 +151,10 @@ def test_checkpoint_kinds(tmp_path):
             assert torch.equal(v, ref[k]), k
 
 
-def test_bad_arguments_are_reported():
-    with pytest.raises(SystemExit, match="missing required"):
-        predict.load_config("predict", ["ckpt=none"])
-    with pytest.raises(SystemExit, match="bad override"):
-        predict.load_config("predict", ["input=x", "ckpt=none", "no_such_key=1"])
+def test_bad_arguments_are_reported(capsys):
+    """One line on stderr and exit status 2 (pipeline.cli; more cases in test_cli_errors.py)."""
+    for argv, message in ((["ckpt=none"], "error: missing required value(s): input=..."),
+                          (["input=x", "ckpt=none", "no_such_key=1"], "error: unknown key 'no_such_key'")):
+        with pytest.raises(SystemExit) as exc:
+            predict.load_config("predict", argv)
+        assert exc.value.code == 2 and capsys.readouterr().err.startswith(message)
