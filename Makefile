@@ -1,6 +1,6 @@
 # Two commands on a fresh machine (README, quick start):
 #   make run    .venv (made with $(PYTHON) if missing) + locked install, then the preprocessing job on the built-in sample
-#   make test   the same environment, then the test suite (what .ci/run calls)
+#   make test   the same environment, then the test suite (what .ci/run calls; PYTEST_ARGS=tests/test_x.py for a part)
 #   make lock   re-resolve requirements.lock from pyproject.toml in a throw-away venv
 # GPU machine: make run TORCH_INDEX=https://download.pytorch.org/whl/cu128 (the CUDA build of the same torch).
 
@@ -8,6 +8,7 @@ PYTHON ?= python3
 VENV ?= .venv
 TORCH_VERSION ?= 2.13.0
 TORCH_INDEX ?=
+PYTEST_ARGS ?=
 LOCK := requirements.lock
 EXTRAS := dev
 # The lock covers every extra of pyproject.toml (read when `make lock` runs).
@@ -16,14 +17,16 @@ LOCK_EXTRAS ?= $(shell $(PYTHON) -c 'import tomllib; print(",".join(tomllib.load
 STAMP := $(VENV)/.installed
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip --disable-pip-version-check
+# What `. .venv/bin/activate` does, for the commands' own subprocesses (torchrun, ray in the tests).
+IN_VENV := PATH="$(CURDIR)/$(VENV)/bin:$$PATH" VIRTUAL_ENV="$(CURDIR)/$(VENV)"
 
 .PHONY: run test install lock
 
 run: $(STAMP)
-	$(PY) -m pipeline.preprocess dataset=kubric
+	$(IN_VENV) $(PY) -m pipeline.preprocess dataset=kubric
 
 test: $(STAMP)
-	@status=0; $(PY) -m pytest -q || status=$$?; \
+	@status=0; $(IN_VENV) $(PY) -m pytest -q $(PYTEST_ARGS) || status=$$?; \
 	if [ $$status -eq 5 ]; then echo "make test: no tests ran" >&2; exit 1; fi; exit $$status
 
 install: $(STAMP)

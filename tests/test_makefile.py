@@ -20,7 +20,8 @@ def tree(tmp_path):
         shutil.copy(ROOT / name, tmp_path / name)
     python = tmp_path / ".venv" / "bin" / "python"
     python.parent.mkdir(parents=True)
-    python.write_text("#!/bin/sh\necho \"python $*\" >> \"$(dirname \"$0\")/../calls\"\nexit ${FAKE_STATUS:-0}\n")
+    python.write_text("#!/bin/sh\necho \"python $* (PATH ${PATH%%:*})\" >> \"$(dirname \"$0\")/../calls\"\n"
+                      "exit ${FAKE_STATUS:-0}\n")
     python.chmod(0o755)
     return tmp_path
 
@@ -41,6 +42,7 @@ def test_install_once_then_only_when_the_lock_or_pyproject_changes(tree):
     assert "pip --disable-pip-version-check install -q -c requirements.lock torch==2.13.0" in plan
     assert 'install -q -c requirements.lock -e ".[dev]"' in plan
     assert plan.rstrip().endswith(".venv/bin/python -m pipeline.preprocess dataset=kubric")
+    assert f'PATH="{tree}/.venv/bin:$PATH"' in plan.splitlines()[-1]  # the job's subprocesses see the venv
     gpu = make(tree, "-n", "install", "TORCH_INDEX=https://download.pytorch.org/whl/cu128").stdout
     assert "install -q --index-url https://download.pytorch.org/whl/cu128 torch==2.13.0" in gpu
 
@@ -48,7 +50,7 @@ def test_install_once_then_only_when_the_lock_or_pyproject_changes(tree):
     for name in ("requirements.lock", "pyproject.toml"):
         _age(tree / name, 10)
     second = make(tree, "-n", "run").stdout
-    assert "install" not in second and "pipeline.preprocess" in second
+    assert " -m pip " not in second and "pipeline.preprocess" in second
     for name in ("requirements.lock", "pyproject.toml"):
         (tree / name).touch()
         assert "-c requirements.lock -e" in make(tree, "-n", "run").stdout, name
@@ -61,6 +63,7 @@ def test_install_once_then_only_when_the_lock_or_pyproject_changes(tree):
 def test_make_test_runs_pytest_and_fails_when_no_test_ran(tree, status, message):
     (tree / ".venv" / ".installed").touch()
     proc = make(tree, "test", FAKE_STATUS=str(status))
-    assert (tree / ".venv" / "calls").read_text() == "python -m pytest -q\n"
+    # the venv's bin first on PATH, as after `activate`: the tests start torchrun and ray from it
+    assert (tree / ".venv" / "calls").read_text() == f"python -m pytest -q (PATH {tree}/.venv/bin)\n"
     assert (proc.returncode == 0) == (status == 0)
     assert (message in proc.stderr) if message else ("no tests ran" not in proc.stderr)
