@@ -7,19 +7,28 @@ is 1 when any scene failed (the report says which and why), 0 otherwise.
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from .job import JobResult, run_job
-from .sample_data import ensure_builtin_sample
+from . import cli
+
+# The job's modules (OpenCV, SciPy, Ray) are imported inside: a mistake in the command line is
+# reported before they load (pipeline.cli).
 
 
 def resolve_config(cfg: DictConfig) -> dict:
     """Plain-dict config with the built-in sample made and selected when no root is given."""
+    from .sample_data import ensure_builtin_sample
+
     plain = OmegaConf.to_container(cfg, resolve=True)
     plain.pop("hydra", None)
     ds = plain["dataset"]
+    if ds.get("root") is not None and not Path(str(ds["root"])).exists():
+        instead = (" or leave dataset.root unset for the built-in sample" if ds.get("sample") else "")
+        raise cli.UsageError(f"dataset.root={ds['root']} does not exist; pass dataset.root=<the folder of "
+                             f"{ds['name']} as released, see README 'Data layout'>{instead}")
     if ds.get("root") is None:
         ds["root"] = str(ensure_builtin_sample(ds["name"], ds["sample"]))
         ds["builtin_sample"] = True
@@ -27,7 +36,8 @@ def resolve_config(cfg: DictConfig) -> dict:
     return plain
 
 
-def summarise(result: JobResult) -> str:
+def summarise(result) -> str:
+    """The closing lines of the job for a ``pipeline.job.JobResult``."""
     lines = [f"{result.count('written')} scenes written, {result.count('filtered')} filtered, "
              f"{result.failed} failed; {sum(p['samples'] for p in result.shards)} samples in "
              f"{len(result.shards)} shards ({sum(p['bytes'] for p in result.shards) / 1e6:.1f} MB)"]
@@ -41,7 +51,10 @@ def summarise(result: JobResult) -> str:
 
 
 @hydra.main(config_path="../conf", config_name="preprocess", version_base="1.3")
+@cli.reporting
 def main(cfg: DictConfig) -> None:
+    from .job import run_job
+
     plain = resolve_config(cfg)
     progress = None
     if plain.get("progress", True):
@@ -57,4 +70,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    cli.check_overrides("preprocess", sys.argv[1:])
     main()
