@@ -151,13 +151,20 @@ def run_group(cfg: dict, group: Group, out_dir: str) -> dict:
         entry = {"split": ref.split, "scene": ref.scene_id, "location": ref.location}
         start = time.perf_counter()
         try:
-            encoded = [encode_sample(sample, cfg["shard"]["jpeg_quality"]) for sample in source.convert(ref)]
+            encoded, counts = [], None
+            for sample in source.convert(ref):
+                counts = sample.meta.get("filter_counts", counts)
+                encoded.append(encode_sample(sample, cfg["shard"]["jpeg_quality"]))
             if not encoded:
                 raise SceneFiltered("the scene produced no samples")
             shards = sorted({writer.write(e) for e in encoded})
             entry.update(status="written", samples=len(encoded), shards=shards)
+            if counts is not None:
+                entry["counts"] = counts
         except SceneFiltered as exc:
             entry.update(status="filtered", reason=str(exc))
+            if exc.counts is not None:
+                entry["counts"] = exc.counts
         except SceneError as exc:
             entry.update(status="failed", reason=str(exc))
         except Exception as exc:  # a reader bug must not stop the job; the report keeps the trace
@@ -289,12 +296,28 @@ def run_job(cfg: dict, progress: Callable | None = None) -> JobResult:
     return result
 
 
+def filter_totals(scenes: list[dict]) -> dict:
+    """The density and motion filters' numbers over the scenes that report them (windows.py
+    `filter_counts`): scenes filtered at scene level, windows written, windows filtered by the
+    window-level density test and by the motion test, each counted separately."""
+    counted = [s["counts"] for s in scenes if s.get("counts")]
+    if not counted:
+        return {}
+    out = {"scenes": len(counted), "scenes_filtered_scene_level": sum(bool(c.get("scene_filtered")) for c in counted)}
+    for key in ("windows", "windows_written", "windows_filtered_density", "windows_filtered_motion"):
+        out[key] = sum(int(c.get(key) or 0) for c in counted if not c.get("scene_filtered"))
+    return out
+
+
 def _write_outputs(cfg: dict, result: JobResult) -> None:
     result.out_dir.mkdir(parents=True, exist_ok=True)
     totals = {"scenes": len(result.scenes), "written": result.count("written"),
               "filtered": result.count("filtered"), "failed": result.count("failed"),
               "samples": sum(p["samples"] for p in result.shards), "shards": len(result.shards),
               "bytes": sum(p["bytes"] for p in result.shards)}
+    filters = filter_totals(result.scenes)
+    if filters:
+        totals["filter_counts"] = filters
     per_split: dict[str, dict] = {}
     for p in result.shards:
         s = per_split.setdefault(p["split"], {"shards": 0, "samples": 0})

@@ -56,7 +56,7 @@ class StaticOptions:
     @classmethod
     def from_config(cls, cfg: dict, **window_defaults) -> "StaticOptions":
         """From a dataset config section with `resolution` merged in."""
-        window = dict(cfg.get("window") or {})
+        window = WindowOptions.config_values(cfg)  # flat or under window:/filters:
         stride = window.get("frame_stride", window_defaults.get("frame_stride", 1))
         stride_range = None
         if isinstance(stride, (list, tuple)):
@@ -64,7 +64,8 @@ class StaticOptions:
                 raise ValueError(f"window.frame_stride must be an int or [lo, hi] with 1 <= lo <= hi, got {stride}")
             stride_range = (int(stride[0]), int(stride[1]))
             window["frame_stride"] = stride_range[0]
-        opts = WindowOptions.from_config({**cfg, "window": window}, **window_defaults)
+        rest = {k: v for k, v in cfg.items() if k not in WindowOptions.settings() | {"window", "filters"}}
+        opts = WindowOptions.from_config({**rest, "window": window}, **window_defaults)
         return cls(window=opts, stride_range=stride_range,
                    consistency=ConsistencyOptions(**(cfg.get("consistency") or {})),
                    rigid=ConsistencyOptions(**{"tolerance": 0.05, "min_agreement": 0.8,

@@ -10,10 +10,15 @@ to `iter_window_samples`, which does everything else the same way for every data
 2. select the tracks of each window: observed, visible, in front of and inside camera 0 at the
    window's first frame (a sample stores each track's frame-0 pixel), and observed in at least
    `min_track_length` frames of the window;
-3. filter windows: more than `min_valid_points` selected tracks (the paper's density filter),
-   at least `min_motion` of them moving by more than `motion_threshold` (relative to the mean track
-   distance); a scene whose windows are all filtered raises `SceneFiltered` with the counts, else
-   every written sample carries the scene's window summary in `meta["scene_windows"]`;
+3. filter: more than `min_valid_points` valid points (the paper's density filter), counted per
+   scene (`density_level = scene`: tracks observed, visible, in front of and inside the camera in
+   at least `min_track_length` frames of the whole scene; the paper's "valid points per scene") or
+   per window (`density_level = window`: the window's selected tracks at its first frame); at
+   least `min_motion` of a window's tracks moving by more than `motion_threshold` (relative to the
+   mean track distance). A scene that fails the scene-level test or whose windows are all
+   filtered raises `SceneFiltered` with the counts (`.counts`), else every written sample carries
+   the scene's window summary in `meta["scene_windows"]` and both levels' counts in
+   `meta["filter_counts"]` (the job's report.json lists them per scene and in its totals);
 4. re-anchor the world to the window's first camera (cam2world[0] = I exactly), or to a Procrustes
    fit of world tracks onto frame-0 depth (`alignment.mode = fit`, for datasets whose poses are not
    trusted); with dense depth, `mode = check` fits anyway and fails the scene when the fit and the
@@ -67,21 +72,46 @@ class WindowOptions:
     motion_threshold: float = 0.01  # a track moves if its max displacement / mean track distance exceeds this
     max_tracks: int | None = None  # cap on stored tracks per window (evenly spaced subset); None = all
     max_reprojection_px: float = 2.0  # median |stored 2D - projected 3D| at frame 0, where 2D is given
+    density_level: str = "window"  # where min_valid_points counts: "scene" (the paper) or "window"
     alignment: AlignmentOptions = field(default_factory=AlignmentOptions)
+
+    @classmethod
+    def settings(cls) -> set[str]:
+        """The window/filter setting names (flat `dataset.<name>`, or under `window:`/`filters:`)."""
+        return {f.name for f in fields(cls)} - {"alignment", "long_side", "multiple"}
+
+    @classmethod
+    def config_values(cls, cfg: dict) -> dict:
+        """The window/filter settings a dataset config gives, from either spelling: flat
+        (`dataset.min_valid_points`, the documented name) or in the `window:` / `filters:`
+        sections. A key in a section that is not a setting is an error naming the valid ones;
+        one setting given twice with different values is an error. Other flat keys belong to the
+        reader and are not looked at."""
+        names = cls.settings()
+        values: dict = {}
+        where: dict = {}
+        spellings = [(f"{sec}.", cfg.get(sec) or {}) for sec in ("window", "filters")]
+        spellings.append(("", {k: v for k, v in cfg.items() if k in names}))
+        for prefix, section in spellings:
+            if not isinstance(section, dict):
+                raise ValueError(f"dataset.{prefix[:-1]} must be a mapping of settings, got {section!r}")
+            unknown = set(section) - names
+            if unknown:
+                raise ValueError(f"unknown window/filter settings {sorted(prefix + k for k in unknown)}; "
+                                 f"known: {sorted(names)} (flat, or under window:/filters:)")
+            for key, value in section.items():
+                if key in values and values[key] != value:
+                    raise ValueError(f"dataset.{where[key]}{key}={values[key]!r} and dataset.{prefix}{key}={value!r} "
+                                     "disagree; give the setting once")
+                values[key], where[key] = value, prefix
+        return values
 
     @classmethod
     def from_config(cls, cfg: dict, **defaults) -> "WindowOptions":
         """From a dataset config section with `resolution` merged in (as the readers' factories do)."""
         res = cfg.get("resolution") or {}
-        window = cfg.get("window") or {}
-        filters = cfg.get("filters") or {}
-        names = {f.name for f in fields(cls)} - {"alignment", "long_side", "multiple"}
-        values = dict(defaults)
-        for section in (window, filters):
-            values.update({k: v for k, v in section.items() if k in names})
-        unknown = (set(window) | set(filters)) - names
-        if unknown:
-            raise ValueError(f"unknown window/filter settings {sorted(unknown)}; known: {sorted(names)}")
+        values = {k: v for k, v in defaults.items() if k != "alignment"}
+        values.update(cls.config_values(cfg))
         align = {**(defaults.get("alignment") or {}), **(cfg.get("alignment") or {})}
         values["alignment"] = AlignmentOptions(**align)
         return cls(long_side=res.get("long_side", 518), multiple=res.get("multiple", 14), **values)
@@ -93,6 +123,8 @@ class WindowOptions:
             raise ValueError("frame_stride and window_length must be positive")
         if self.window_stride is not None and self.window_stride < 1:
             raise ValueError("window_stride must be positive")
+        if self.density_level not in ("scene", "window"):
+            raise ValueError(f"density_level must be scene or window, got {self.density_level!r}")
 
 
 # --------------------------------------------------------------------------- what a reader provides
@@ -110,6 +142,7 @@ class TrackWindow:
     valid: np.ndarray
     vis: np.ndarray
     uv: np.ndarray | None = None
+    ids: np.ndarray | None = None  # (N,) the tracks' ids in the scene; None: column i is track i
 
 
 @dataclass
@@ -152,26 +185,34 @@ class _Selection:
     keep: np.ndarray  # (N,) bool over the window's tracks
     counts: dict
     reason: str | None  # why the window is filtered, None when kept
+    filter: str | None = None  # which filter: "density" or "motion"
+
+
+def _in_view(xyz_world: np.ndarray, ok: np.ndarray, c2w: np.ndarray, k: np.ndarray,
+             hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) in front of and inside the image of camera (c2w, k) for the `ok` (N,) world points,
+    and their (N,2) pixels."""
+    uv, z = geo.project(np.where(ok[:, None], apply_w2c(c2w, xyz_world), 0.0), k)
+    h, w = hw
+    inside = (z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < h - 0.5)
+    return ok & inside, uv
 
 
 def _select_tracks(tw: TrackWindow, k0: np.ndarray, c2w0: np.ndarray, hw: tuple[int, int],
-                   opts: WindowOptions) -> _Selection:
+                   opts: WindowOptions, min_valid_points: int) -> _Selection:
     xyz = apply_w2c(c2w0, tw.xyz)
     valid = tw.valid & np.isfinite(xyz).all(-1)
     vis = tw.vis & valid
-    uv0, z0 = geo.project(np.where(valid[0][:, None], xyz[0], 0.0), k0)
-    h, w = hw
-    inside = (z0 > 0) & (uv0[:, 0] >= -0.5) & (uv0[:, 0] < w - 0.5) & (uv0[:, 1] >= -0.5) & (uv0[:, 1] < h - 0.5)
-    at_first = valid[0] & vis[0] & inside
+    at_first, uv0 = _in_view(tw.xyz[0], valid[0] & vis[0], c2w0, k0, hw)
     long_enough = valid.sum(0) >= opts.min_track_length
     keep = at_first & long_enough
     n_keep = int(keep.sum())
     counts = {"tracks": int(xyz.shape[1]), "tracks_at_first_frame": int(at_first.sum()),
               "tracks_too_short": int((at_first & ~long_enough).sum()), "valid_points": n_keep}
-    reason = None
-    if n_keep <= opts.min_valid_points:
-        reason = (f"{n_keep} valid points (tracks visible in the first frame, observed in >= "
-                  f"{opts.min_track_length} frames) <= min_valid_points {opts.min_valid_points}")
+    reason, which = None, None
+    if n_keep <= min_valid_points:
+        reason, which = (f"{n_keep} valid points (tracks visible in the first frame, observed in >= "
+                         f"{opts.min_track_length} frames) <= min_valid_points {min_valid_points}"), "density"
     elif opts.min_motion > 0:
         pts = xyz[:, keep]
         ok = valid[:, keep]
@@ -180,7 +221,7 @@ def _select_tracks(tw: TrackWindow, k0: np.ndarray, c2w0: np.ndarray, hw: tuple[
         fraction = float((disp > opts.motion_threshold * ref).mean())
         counts["moving_fraction"] = fraction
         if fraction < opts.min_motion:
-            reason = f"moving fraction {fraction:.3g} < min_motion {opts.min_motion}"
+            reason, which = f"moving fraction {fraction:.3g} < min_motion {opts.min_motion}", "motion"
     if reason is None and tw.uv is not None and n_keep:
         stored = tw.uv[0, keep]
         finite = np.isfinite(stored).all(-1)
@@ -191,7 +232,28 @@ def _select_tracks(tw: TrackWindow, k0: np.ndarray, c2w0: np.ndarray, hw: tuple[
                 raise SceneError(f"stored 2D tracks are {error:.3g} px (median) from the 3D tracks projected with "
                                  f"the stored camera, more than {opts.max_reprojection_px} (pose direction or "
                                  "intrinsics convention?)")
-    return _Selection(keep, counts, reason)
+    return _Selection(keep, counts, reason, which)
+
+
+def scene_valid_points(scene: TrackScene, opts: WindowOptions, chunk: int = 64) -> int:
+    """The scene's valid points (the paper's Stereo4D density, "valid points per scene"): tracks
+    observed, visible, in front of and inside the camera in at least `min_track_length` (>= 1)
+    frames of the whole scene. Read `chunk` frames at a time, so memory holds one chunk's tracks."""
+    seen = np.zeros(0, np.int64)  # frames in view, per scene track id
+    for start in range(0, scene.num_frames, chunk):
+        frames = np.arange(start, min(start + chunk, scene.num_frames))
+        tw = scene.load_tracks(frames)
+        ids = np.arange(tw.xyz.shape[1]) if tw.ids is None else np.asarray(tw.ids, np.int64)
+        if not ids.size:
+            continue
+        per_track = np.zeros(ids.size, np.int64)
+        for s, f in enumerate(frames):
+            ok = tw.valid[s] & tw.vis[s] & np.isfinite(tw.xyz[s]).all(-1)
+            per_track += _in_view(tw.xyz[s], ok, scene.cam2world[f], scene.intrinsics[f], scene.source_hw)[0]
+        if ids.max() >= seen.size:
+            seen = np.concatenate([seen, np.zeros(int(ids.max()) + 1 - seen.size, np.int64)])
+        np.add.at(seen, ids, per_track)
+    return int((seen >= max(1, opts.min_track_length)).sum())
 
 
 def apply_w2c(c2w0: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -347,28 +409,44 @@ def iter_window_samples(scene: TrackScene, opts: WindowOptions) -> Iterator[Samp
     if not windows:
         raise SceneFiltered(f"{scene.num_frames} frames at frame stride {opts.frame_stride} give fewer than "
                             f"min_window_frames {opts.min_window_frames}")
+    tracked = scene.load_tracks is not None
+    counts = {"density_level": opts.density_level, "min_valid_points": opts.min_valid_points,
+              "scene_valid_points": None, "windows": len(windows), "windows_written": 0,
+              "windows_filtered_density": 0, "windows_filtered_motion": 0}
+    window_min = opts.min_valid_points
+    if tracked and opts.density_level == "scene":
+        # The paper's filter: the whole scene needs the valid points; a window then needs any.
+        window_min = 0
+        counts["scene_valid_points"] = n = scene_valid_points(scene, opts)
+        if n <= opts.min_valid_points:
+            raise SceneFiltered(f"{n} valid points in the scene (tracks observed inside the image in >= "
+                                f"{max(1, opts.min_track_length)} frames) <= min_valid_points {opts.min_valid_points}",
+                                counts=dict(counts, scene_filtered=True))
     # Only the selections are kept between the passes: a window's tracks are loaded again when its
     # sample is built, so memory holds one window's tracks at a time.
     plan: list[tuple[int, np.ndarray, _Selection | None]] = []
     filtered: list[dict] = []
     for i, frames in enumerate(windows):
         selection = None
-        if scene.load_tracks is not None:
+        if tracked:
             tracks = scene.load_tracks(frames)
             selection = _select_tracks(tracks, scene.intrinsics[frames[0]], scene.cam2world[frames[0]],
-                                       scene.source_hw, opts)
+                                       scene.source_hw, opts, window_min)
             if selection.reason is not None:
+                counts[f"windows_filtered_{selection.filter}"] += 1
                 filtered.append({"window": i, "start": int(frames[0]), "reason": selection.reason,
                                  **selection.counts})
                 continue
         plan.append((i, frames, selection))
+    counts.update(windows_written=len(plan), scene_filtered=False)
     if not plan:
         reasons = "; ".join(f"window {f['window']} (frame {f['start']}): {f['reason']}" for f in filtered[:3])
         more = f"; and {len(filtered) - 3} more" if len(filtered) > 3 else ""
-        raise SceneFiltered(f"all {len(windows)} windows filtered: {reasons}{more}")
+        raise SceneFiltered(f"all {len(windows)} windows filtered: {reasons}{more}", counts=counts)
     summary = {"total": len(windows), "written": len(plan), "filtered": len(filtered), "filtered_windows": filtered}
     for i, frames, selection in plan:
-        tracks = scene.load_tracks(frames) if scene.load_tracks is not None else None
+        tracks = scene.load_tracks(frames) if tracked else None
         sample = build_window_sample(scene, frames, opts, tracks, selection, i)
         sample.meta["scene_windows"] = summary
+        sample.meta["filter_counts"] = counts
         yield sample

@@ -116,11 +116,13 @@ def _density_scene(root, name, counts, frames=8):
     fd.write_stereo4d(root, name, scene, observed=observed)
 
 
-def test_density_filter_just_above_and_below_the_default_threshold(tmp_path):
+def test_window_level_density_filter_just_above_and_below_the_threshold(tmp_path):
+    """The window-level option: each window's first frame needs more than 10 000 tracks."""
     _density_scene(tmp_path, "dense_0", [10001, 10000])
     _density_scene(tmp_path, "sparse_0", [10000, 9999])
     cfg = config(tmp_path, tmp_path / "out")
-    del cfg["dataset"]["filters"]  # the reader's default: more than 10 000 valid points
+    del cfg["dataset"]["filters"]  # the reader's default: more than 10 000 valid points ...
+    cfg["dataset"]["density_level"] = "window"  # ... here counted per window (flat spelling)
     run_job(cfg, None)
     rep = report(tmp_path / "out")
     assert rep["dense_0"]["status"] == "written" and rep["dense_0"]["samples"] == 1
@@ -134,23 +136,80 @@ def test_density_filter_just_above_and_below_the_default_threshold(tmp_path):
     (only,) = summary["filtered_windows"]
     assert only["window"] == 1 and only["start"] == 4 and only["valid_points"] == 10000
     assert "<= min_valid_points 10000" in only["reason"]
+    # report.json: per scene and in the totals, window-level counts; no scene-level count was taken.
+    assert rep["dense_0"]["counts"] == {
+        "density_level": "window", "min_valid_points": 10000, "scene_valid_points": None, "windows": 2,
+        "windows_written": 1, "windows_filtered_density": 1, "windows_filtered_motion": 0, "scene_filtered": False}
+    assert rep["sparse_0"]["counts"]["windows_filtered_density"] == 2
+    totals = json.loads((tmp_path / "out" / "stereo4d" / "report.json").read_text())["totals"]["filter_counts"]
+    assert totals == {"scenes": 2, "scenes_filtered_scene_level": 0, "windows": 4, "windows_written": 1,
+                      "windows_filtered_density": 3, "windows_filtered_motion": 0}
 
 
-def test_track_length_and_motion_filters(tmp_path):
-    scene = fd.make_scene(num_frames=8, hw=HW, K=K, n_wall=200, n_patch=0, seed=4)
-    observed = scene.vis.copy()
-    observed[1:4, :150] = False  # 150 tracks seen only at frame 0 of window 0
-    fd.write_stereo4d(tmp_path, "static_0", scene, observed=observed)
-    cfg = config(tmp_path, tmp_path / "out", filters={"min_valid_points": 10, "min_track_length": 2})
+def _scene_density_scene(root, name, total):
+    """`total` wall tracks observed in the clip, half of them only in frames 0-3 and half only in
+    frames 4-7, so no single frame sees more than ~total/2 of them."""
+    scene = fd.make_scene(num_frames=8, hw=HW, K=K, n_wall=18000, n_patch=0, seed=9)
+    always = np.flatnonzero(scene.vis.all(0))
+    assert always.size >= total
+    chosen = always[:total]
+    observed = np.zeros_like(scene.vis)
+    observed[:4, chosen[: total // 2]] = True
+    observed[4:, chosen[total // 2:]] = True
+    fd.write_stereo4d(root, name, scene, observed=observed)
+
+
+def test_scene_level_density_filter_is_the_default(tmp_path):
+    """The paper: more than 10 K valid points per scene. Windows whose first frames see only about
+    half of that pass (any window with tracks does), a scene of exactly 10 000 is filtered."""
+    _scene_density_scene(tmp_path, "over_0", 10001)
+    _scene_density_scene(tmp_path, "at_0", 10000)
+    cfg = config(tmp_path, tmp_path / "out")
+    del cfg["dataset"]["filters"]  # the reader's defaults: scene level, more than 10 000
     run_job(cfg, None)
-    s = samples(tmp_path / "out")["stereo4d_train_static_0_000"]
-    counts = s["meta"]["track_counts"]
-    assert counts["tracks_too_short"] == int((scene.vis[0] & ~observed[1:4].any(0)).sum()) > 100
-    assert counts["valid_points"] == s["track_uv"].shape[0] == counts["tracks_at_first_frame"] - counts["tracks_too_short"]
-    cfg = config(tmp_path, tmp_path / "out2", filters={"min_valid_points": 10, "min_motion": 0.1})
-    run_job(cfg, None)
-    rep = report(tmp_path / "out2")["static_0"]
-    assert rep["status"] == "filtered" and "moving fraction 0 < min_motion 0.1" in rep["reason"]
+    rep = report(tmp_path / "out")
+    assert rep["over_0"]["status"] == "written" and rep["over_0"]["samples"] == 2
+    assert rep["over_0"]["counts"] == {
+        "density_level": "scene", "min_valid_points": 10000, "scene_valid_points": 10001, "windows": 2,
+        "windows_written": 2, "windows_filtered_density": 0, "windows_filtered_motion": 0, "scene_filtered": False}
+    got = samples(tmp_path / "out")
+    assert got["stereo4d_train_over_0_000"]["track_uv"].shape == (5000, 2)
+    assert got["stereo4d_train_over_0_004"]["track_uv"].shape == (5001, 2)
+    assert got["stereo4d_train_over_0_000"]["meta"]["filter_counts"]["scene_valid_points"] == 10001
+    assert rep["at_0"]["status"] == "filtered"
+    assert "10000 valid points in the scene" in rep["at_0"]["reason"] and "min_valid_points 10000" in rep["at_0"]["reason"]
+    assert rep["at_0"]["counts"]["scene_valid_points"] == 10000 and rep["at_0"]["counts"]["scene_filtered"] is True
+    totals = json.loads((tmp_path / "out" / "stereo4d" / "report.json").read_text())["totals"]["filter_counts"]
+    assert totals == {"scenes": 2, "scenes_filtered_scene_level": 1, "windows": 2, "windows_written": 2,
+                      "windows_filtered_density": 0, "windows_filtered_motion": 0}
+    # The same files under the window-level option: no window's first frame has 10 000 tracks.
+    cfg["dataset"]["filters"] = {"density_level": "window"}
+    run_job(dict(cfg, output_dir=str(tmp_path / "out_w")), None)
+    rep = report(tmp_path / "out_w")
+    assert rep["over_0"]["status"] == rep["at_0"]["status"] == "filtered"
+    assert "all 2 windows filtered" in rep["over_0"]["reason"]
+    assert rep["over_0"]["counts"]["windows_filtered_density"] == 2
+
+
+def test_scene_count_needs_the_track_inside_the_image(tmp_path):
+    """A track observed only behind the camera or outside the image is not a valid point."""
+    import dataclasses
+
+    scene = fd.make_scene(num_frames=4, hw=HW, K=K, n_wall=400, n_patch=0, seed=3)
+    inside = scene.vis.all(0)
+    observed = np.zeros_like(scene.vis)
+    observed[:, inside] = True
+    xyz = scene.xyz.copy()
+    behind, off = np.flatnonzero(~inside)[:10], np.flatnonzero(~inside)[10:20]
+    assert off.size == 10
+    xyz[0, behind] = geo.apply_se3(scene.c2w[0], np.array([[0.1, 0.0, -1.0]]))  # behind camera 0
+    xyz[0, off] = geo.apply_se3(scene.c2w[0], np.array([[5.0, 0.0, 1.0]]))  # in front, far right of the image
+    observed[:, np.r_[behind, off]] = False
+    observed[0, np.r_[behind, off]] = True
+    fd.write_stereo4d(tmp_path, "edge_0", dataclasses.replace(scene, xyz=xyz), observed=observed)
+    run_job(config(tmp_path, tmp_path / "out", filters={"min_valid_points": 0}), None)
+    counts = report(tmp_path / "out")["edge_0"]["counts"]
+    assert counts["scene_valid_points"] == int(inside.sum())
 
 
 def _npz_path(root, name):

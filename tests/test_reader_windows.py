@@ -34,6 +34,51 @@ def test_options_from_config_sections_and_unknown_keys():
         WindowOptions.from_config({"alignment": {"mode": "guess"}})
 
 
+def test_flat_setting_names_are_accepted_validated_and_agree_with_the_sections():
+    """`dataset.min_valid_points` (flat, the documented name) = `dataset.filters.min_valid_points`."""
+    from pipeline.static_windows import StaticOptions
+
+    flat = WindowOptions.from_config({"min_valid_points": 7, "window_length": 6, "density_level": "scene",
+                                      "root": "/x", "hfov_deg": 60.0})  # reader keys are not settings
+    nested = WindowOptions.from_config({"filters": {"min_valid_points": 7, "density_level": "scene"},
+                                        "window": {"window_length": 6}})
+    assert flat == nested and (flat.min_valid_points, flat.window_length, flat.density_level) == (7, 6, "scene")
+    # the same value in both spellings is fine; different values are an error naming both
+    assert WindowOptions.from_config({"min_valid_points": 7, "filters": {"min_valid_points": 7}}).min_valid_points == 7
+    with pytest.raises(ValueError, match=r"dataset.filters.min_valid_points=5 and dataset.min_valid_points=7 disagree"):
+        WindowOptions.from_config({"min_valid_points": 7, "filters": {"min_valid_points": 5}})
+    with pytest.raises(ValueError, match=r"unknown window/filter settings \['window.min_point'\]; known: .*min_valid_points"):
+        WindowOptions.from_config({"window": {"min_point": 3}})
+    with pytest.raises(ValueError, match="density_level must be scene or window"):
+        WindowOptions.from_config({"density_level": "clip"})
+    # the static readers' options read the flat names too (frame-stride ranges included)
+    st = StaticOptions.from_config({"frame_stride": [1, 3], "window_length": 5, "layout": "raw"})
+    assert st.stride_range == (1, 3) and st.window.window_length == 5 and st.window.frame_stride == 1
+
+
+@pytest.mark.parametrize("name", ["stereo4d", "pointodyssey", "dynamic_replica", "mcap"])
+def test_every_motion_reader_takes_the_flat_names_from_its_config(name, tmp_path):
+    """Each motion reader's factory, from its conf/dataset/<name>.yaml (flat names) with a flat
+    override, a nested one, and a disagreeing pair."""
+    from omegaconf import OmegaConf
+
+    from pathlib import Path
+
+    from pipeline.sources import build_source
+
+    conf = Path(__file__).resolve().parent.parent / "conf" / "dataset" / f"{name}.yaml"
+    ds = OmegaConf.to_container(OmegaConf.load(conf))
+    assert "min_valid_points" in ds and "filters" not in ds and "window" not in ds  # flat in the yaml
+    cfg = {"resolution": {"long_side": 112, "multiple": 14}, "dataset": dict(ds, root=str(tmp_path), min_valid_points=3)}
+    assert build_source(cfg).options.min_valid_points == 3
+    cfg["dataset"].pop("min_track_length", None)
+    cfg["dataset"]["filters"] = {"min_valid_points": 3, "min_track_length": 4}  # same value twice: fine
+    assert build_source(cfg).options.min_track_length == 4
+    cfg["dataset"]["filters"] = {"min_valid_points": 9}
+    with pytest.raises(ValueError, match="disagree"):
+        build_source(cfg)
+
+
 def test_sparse_depth_keeps_the_nearest_point_per_pixel():
     k = np.array([[10.0, 0, 4.5], [0, 10.0, 4.5], [0, 0, 1]])
     pts = np.array([[[0.0, 0.0, 2.0], [0.0, 0.0, 1.0], [0.2, 0.0, 2.0], [0.0, 0.0, -1.0]]])

@@ -4,17 +4,15 @@
 name: dynamic_replica
 root: null
 splits: null                    # e.g. [train, valid, test]; null = every folder with frame_annotations_<name>.jgz
-window:
-  window_length: 48
-  window_stride: null
-  frame_stride: 1
-  min_window_frames: 12
-filters:
-  min_valid_points: 0
-  min_track_length: 2
-  min_motion: 0.0
-  motion_threshold: 0.01
-  max_tracks: 20000             # ~23k mesh vertices per sequence
+window_length: 48
+window_stride: null
+frame_stride: 1
+min_window_frames: 12
+min_valid_points: 0
+min_track_length: 2
+min_motion: 0.0
+motion_threshold: 0.01
+max_tracks: 20000             # ~23k mesh vertices per sequence
 alignment:
   mode: check
   max_rms_residual: 0.02

@@ -13,12 +13,10 @@ world_frame: world
 camera_frame: null               # null = the images' frame_id
 sync_tolerance_ms: 20.0          # image <-> pose / depth matching by message timestamp
 depth_scale: 0.001               # 16-bit depth units -> metres (millimetres)
-window:
-  window_length: 48
-  window_stride: null
-  frame_stride: 1
-  min_window_frames: 12
-filters:
-  min_valid_points: 0            # recordings carry no tracks: the density and motion filters do not apply
+window_length: 48
+window_stride: null
+frame_stride: 1
+min_window_frames: 12
+min_valid_points: 0            # recordings carry no tracks: the density and motion filters do not apply
 alignment:
   mode: pose                     # the recorded poses are used as they are

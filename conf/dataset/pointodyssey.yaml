@@ -4,18 +4,16 @@ name: pointodyssey
 root: null
 splits: null                    # e.g. [train, val]; null = every split folder found
 skip_prefixes: [character, gso_in_big, gso_out_big]   # released without 3D trajectories (SM4RT DATA_PREPARATION.md)
-window:
-  window_length: 48
-  window_stride: null           # null = no overlap
-  frame_stride: 1
-  min_window_frames: 12
-filters:
-  min_valid_points: 0           # keep windows with more than this many frame-0 tracks
-  min_track_length: 2
-  min_motion: 0.0
-  motion_threshold: 0.01
-  max_tracks: 20000             # PointOdyssey has up to ~10^5 tracks; bounds a sample's size
-  max_reprojection_px: 2.0      # trajs_2d vs trajs_3d projected with the stored camera (median, frame 0)
+window_length: 48
+window_stride: null           # null = no overlap
+frame_stride: 1
+min_window_frames: 12
+min_valid_points: 0           # keep windows with more than this many frame-0 tracks
+min_track_length: 2
+min_motion: 0.0
+motion_threshold: 0.01
+max_tracks: 20000             # PointOdyssey has up to ~10^5 tracks; bounds a sample's size
+max_reprojection_px: 2.0      # trajs_2d vs trajs_3d projected with the stored camera (median, frame 0)
 alignment:                      # frame-0 tracks fitted onto frame-0 depth, checked against the stored camera
   mode: check
   max_rms_residual: 0.02

@@ -35,7 +35,8 @@ def _stereo4d(cfg):
     from .stereo4d import Stereo4DSource
 
     ds = cfg["dataset"]
-    return Stereo4DSource(ds["root"], _window_options(cfg, min_valid_points=10000, alignment={"mode": "pose"}),
+    return Stereo4DSource(ds["root"], _window_options(cfg, min_valid_points=10000, density_level="scene",
+                                                          alignment={"mode": "pose"}),
                           splits=ds.get("splits"), hfov_deg=ds.get("hfov_deg", 60.0),
                           default_split=ds.get("default_split", "train"))
 

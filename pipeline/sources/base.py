@@ -12,7 +12,12 @@ class SceneError(ValueError):
 
 
 class SceneFiltered(Exception):
-    """The scene is fine but does not pass a configured quality filter (reason in the message)."""
+    """The scene is fine but does not pass a configured quality filter (reason in the message;
+    `counts`: the filter's numbers, written to the job's report)."""
+
+    def __init__(self, message: str, counts: dict | None = None):
+        super().__init__(message)
+        self.counts = counts
 
 
 @dataclass(frozen=True)

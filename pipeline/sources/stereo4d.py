@@ -148,7 +148,7 @@ class RaggedTracks:
         observed = np.zeros((len(frames), tracks.size), bool)
         xyz[row[self.frame_of[obs]], inverse] = self.coords[obs]
         observed[row[self.frame_of[obs]], inverse] = True
-        return TrackWindow(xyz=xyz, valid=observed, vis=observed.copy())
+        return TrackWindow(xyz=xyz, valid=observed, vis=observed.copy(), ids=tracks)
 
 
 class Stereo4DSource:
