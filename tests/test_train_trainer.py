@@ -47,7 +47,7 @@ def test_resume_is_exact_across_epochs_and_stages(root, tmp_path):
 def test_stages_freeze_by_pattern_and_start_from_previous_stage(root, tmp_path):
     cfg = smoke_config(root, tmp_path / "run", *FAST, "curriculum.overrides.I.epochs=1")
     trainer = Trainer(cfg, distributed.setup("cpu"))
-    seen = {}
+    seen, tr_frozen = {}, {}
 
     def snapshot(model, prefix):
         return {k: v.detach().clone() for k, v in model.state_dict().items() if k.startswith(prefix)}
@@ -63,6 +63,7 @@ def test_stages_freeze_by_pattern_and_start_from_previous_stage(root, tmp_path):
             assert sub.training is not frozen
             assert all(p.requires_grad is not frozen for p in sub.parameters())
         seen.setdefault(stage, []).append((snapshot(model, "trunk."), snapshot(model, "motion_head.")))
+        tr_frozen[stage] = list(tr.frozen)
 
     trainer.step_hook = hook
     summary = trainer.run()
@@ -72,9 +73,9 @@ def test_stages_freeze_by_pattern_and_start_from_previous_stage(root, tmp_path):
     assert any(not torch.equal(first[1][k], last[1][k]) for k in first[1])  # motion head trains
     ckpts = tmp_path / "run" / "checkpoints"
     stage2 = model_ckpt.load(ckpts / "stage-II.safetensors").state_dict()
-    # Stage III: motion modules frozen at stage II's final weights, the trunk now trains.
-    for k, v in seen["III"][-1][1].items():
-        assert torch.equal(v, stage2[k])
+    # Stage III ("All", the paper's final stage): nothing frozen, trunk and motion modules train on.
+    assert tr_frozen["III"] == []
+    assert any(not torch.equal(v, stage2[k]) for k, v in seen["III"][-1][1].items())
     assert any(not torch.equal(seen["III"][-1][0][k], stage2[k]) for k in seen["III"][-1][0])
     assert all((ckpts / f"stage-{n}.safetensors").exists() for n in ("I", "II", "III"))
 

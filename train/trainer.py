@@ -22,7 +22,7 @@ from torch.nn.parallel import DistributedDataParallel as DDP
 from model import build_model
 from model import checkpoint as model_ckpt
 
-from . import checkpointing, objective, optim, targets, visualise
+from . import checkpointing, objective, optim, start, targets, visualise
 from .data import build_loader
 from .distributed import Dist
 from .logs import RunLog
@@ -104,13 +104,19 @@ class Trainer:
 
     def initialise(self, model, st: StagePlan) -> None:
         """Stage start: the previous stage's final model, or the configured weights (model only)."""
-        init = st.cfg.get("init") or "scratch"
+        init = start.resolve_init(self.cfg, st.cfg.get("init"))
         if init == "previous" and st.index > 0:
             path = self.ckpt_dir / f"stage-{self.plans[st.index - 1].name}.safetensors"
             model_ckpt.load(path, model)
             log.info("stage %s starts from %s", st.name, path)
         elif init.startswith("da3:"):
-            log.info("DA3 init: %s", model_ckpt.load_da3(init[4:], model).summary())
+            report = start.load_da3_reported(init[4:], model, self.run_dir, self.dist.is_main)
+            if not self.cfg.get("allow_random_frozen", False):
+                # What the file actually filled (a file without, say, the camera head leaves it random).
+                keys = [n for n, _ in model.named_parameters()]
+                start.check_frozen_random([p.cfg for p in self.plans[st.index:]],
+                                          start.random_after_init(init, keys, report.loaded), model,
+                                          self.cfg.get("frozen_random_allowed") or ())
         elif init.startswith("official:"):
             model.load_state_dict(model_ckpt.load_official(init[9:], model.cfg).state_dict())
         elif init.endswith(".safetensors"):
@@ -154,6 +160,8 @@ class Trainer:
             resume_stage_state = None if resume["stage_done"] else resume
             if self.dist.is_main:
                 print(f"resuming from {resume['path']} (step {step}, stage {resume['stage']})", flush=True)
+        if resume is None:  # a fresh run: refuse random frozen modules before any data or step
+            start.check_start(self.cfg, [p.cfg for p in self.plans])
         self.log = RunLog(self.run_dir, self.dist.is_main, step, self.t.get("tensorboard", True))
         torch.autograd.set_detect_anomaly(bool(self.t.get("detect_anomaly", False)))
         if resume is not None:

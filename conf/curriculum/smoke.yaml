@@ -4,6 +4,9 @@ defaults:
   - override /model: tiny
   - override /data: smoke
 
+init: scratch               # a tiny random model on the sample: no DA3 file exists for it ...
+allow_random_frozen: true   # ... so stages I/II freeze a random trunk on purpose (a test of the code paths)
+
 curriculum:
   name: smoke
   stages: [I, II, III]
