@@ -224,13 +224,16 @@ def _finish_clip(sample, idx, at_window_start, pm, rgb, depth, depth_out, spec, 
         out["instance_map"] = geometry.resize_nearest(sample["instance_map"], pm, (spec.height, spec.width))
         out["instance_se3"] = se3.astype(np.float32)
     if motion == "sparse_tracks":
-        out.update(_tracks(sample, idx, at_window_start, pm, anchor, scale, spec, rng, int(cfg.get("max_tracks", 1024))))
+        cap = cfg.get("max_tracks", 1024)
+        out.update(_tracks(sample, idx, at_window_start, pm, anchor, scale, spec, rng, None if cap is None else int(cap)))
     return out
 
 
 def _tracks(sample, idx, at_window_start, pm, anchor, scale, spec, rng, max_tracks):
     """Sparse tracks of the clip: source pixels at the clip's first frame, world re-anchored.
-    `track_uv` holds the pixels of the window's frame 0, usable only when the clip starts there."""
+    `track_uv` holds the pixels of the window's frame 0, usable only when the clip starts there.
+    `max_tracks`: a random subset of at most this many (padded to it); None keeps every surviving
+    track (the released loader). `track_count`: how many survive the clip's visibility filter."""
     f0 = int(idx[0])
     xyz = sample["track_xyz"].astype(np.float64)
     valid = sample["track_valid"].astype(bool)
@@ -243,7 +246,10 @@ def _tracks(sample, idx, at_window_start, pm, anchor, scale, spec, rng, max_trac
     inside = (uv[:, 0] >= -0.5) & (uv[:, 0] < spec.width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < spec.height - 0.5)
     # Supervise a track only if it is seen at the source frame inside the crop (released rule).
     keep = np.flatnonzero(inside & valid[f0] & vis[f0])
-    if keep.size > max_tracks:
+    surviving = int(keep.size)
+    if max_tracks is None:
+        max_tracks = surviving
+    elif keep.size > max_tracks:
         keep = np.sort(rng.choice(keep, max_tracks, replace=False))
     n = keep.size
     out_uv = np.zeros((max_tracks, 2), np.float32)
@@ -254,12 +260,15 @@ def _tracks(sample, idx, at_window_start, pm, anchor, scale, spec, rng, max_trac
     out_xyz[:, :n] = geometry.apply_se3(anchor, xyz[idx][:, keep]) / scale
     out_valid[:, :n] = valid[idx][:, keep]
     out_vis[:, :n] = vis[idx][:, keep]
-    return {"track_uv": out_uv, "track_xyz": out_xyz, "track_valid": out_valid, "track_vis": out_vis}
+    return {"track_uv": out_uv, "track_xyz": out_xyz, "track_valid": out_valid, "track_vis": out_vis,
+            "track_count": surviving}
 
 
-def collate(clips: list[dict], frames: int, height: int, width: int, max_tracks: int,
+def collate(clips: list[dict], frames: int, height: int, width: int, max_tracks: int | None,
             empty=None) -> dict:
     """Stack clips into numpy arrays; absent motion annotations become identity/zero padding.
+    Tracks are padded to `max_tracks`, or with None to the most tracks of a clip of the batch (at
+    least 1); `track_count` (B,) is each clip's surviving tracks before any cap (0 without tracks).
 
     `empty(name, shape, dtype)` allocates each batch array (default `np.empty`; the loader's
     workers allocate in shared memory, so the batch is not copied again on its way to the main
@@ -285,6 +294,10 @@ def collate(clips: list[dict], frames: int, height: int, width: int, max_tracks:
     batch["motion"][:] = [c["motion"] for c in clips]
     batch["scale"] = empty("scale", (b,), np.float32)
     batch["scale"][:] = np.array([c["scale"] for c in clips], np.float32)
+    if max_tracks is None:
+        max_tracks = max([c["track_uv"].shape[0] for c in clips if "track_uv" in c] + [1])
+    batch["track_count"] = empty("track_count", (b,), np.int64)
+    batch["track_count"][:] = [int(c.get("track_count", 0)) for c in clips]
     batch["instance_map"] = zeros("instance_map", (b, height, width), np.int64)
     batch["instance_se3"] = empty("instance_se3", (b, frames, k1, 4, 4), np.float32)
     batch["instance_se3"][...] = np.eye(4, dtype=np.float32)

@@ -48,7 +48,7 @@ class LoaderConfig:
     crop_sizes: list = field(default_factory=lambda: [(294, 518)])
     zoom: tuple[float, float] = (1.0, 1.0)
     jitter: dict = field(default_factory=dict)
-    max_tracks: int = 1024
+    max_tracks: int | None = 1024  # sparse tracks per clip; None: every surviving track (padded per batch)
     batch_size: int = 1
     num_workers: int = 0
     seed: int = 0

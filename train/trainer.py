@@ -247,8 +247,11 @@ class Trainer:
         gt_points0 = st.cfg.get("points0", "gt") == "gt"
         weights = st.cfg["loss"] if loss_weights is None else loss_weights
         scene_heads = uses_scene_heads(st.cfg)
+        track_counts: list[int] = []  # per track clip of this rank: tracks surviving its visibility filter
         for i, batch in enumerate(micro):
             errors += int(batch["errors"])
+            if "track_count" in batch:
+                track_counts += [int(n) for n, m in zip(batch["track_count"], batch["motion"]) if int(m) == targets.SPARSE]
             tg = targets.prepare(batch, device, jitter=bool(self.cfg["data"]["jitter"].get("enabled", True)))
             sync = contextlib.nullcontext() if (i == len(micro) - 1 or not self.dist.enabled) else net.no_sync()
             with sync:
@@ -281,6 +284,8 @@ class Trainer:
             self.epoch_data_errors += errors
         means = (sums / present.clamp(min=1)).tolist()
         info = {"skipped": not ok, "loss": means[0], "grad_norm": float(grad_norm), "data_errors_step": errors}
+        if track_counts:
+            info["track_counts"] = track_counts
         info.update({name: means[j] for j, name in enumerate(TERMS, start=1) if present[j] > 0})
         return info
 

@@ -12,7 +12,9 @@ jitter:                    # sequence-consistent colour jitter (released SeqColo
   contrast: 0.5
   saturation: 0.5
   hue: 0.1
-max_tracks: 2048           # sparse tracks per clip (padded)
+max_tracks: null           # sparse tracks per clip: null = every track that survives the clip's visibility
+                           # filter (the released loader keeps them all; padded per batch, the count goes to
+                           # metrics.jsonl `track_counts`); N = a random subset of at most N (padded to N)
 batch_size: 1              # clips per GPU (paper/released)
 num_workers: 2             # loader workers per rank (= deterministic data lanes)
 shuffle_buffer: 8          # raw samples per lane shuffle buffer
