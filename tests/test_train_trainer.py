@@ -24,24 +24,28 @@ def _metrics(run_dir):
 
 
 def test_resume_is_exact_across_epochs_and_stages(root, tmp_path):
-    """Stopped at step 5 (mid-epoch, 2 loader workers) and restarted to step 10 (into stage II):
-    the losses equal those of one uninterrupted run."""
+    """Stopped at step 5 (mid-epoch, 2 loader workers), restarted to step 10 (into stage II), then
+    to step 14 (across the II -> III boundary into the final stage "All", which trains every module
+    with geometry and motion terms): the losses equal those of one uninterrupted run."""
     extra = (*FAST, "data.num_workers=2")
-    main_plain(smoke_config(root, tmp_path / "straight", "trainer.max_steps=10", *extra))
+    main_plain(smoke_config(root, tmp_path / "straight", "trainer.max_steps=14", *extra))
     main_plain(smoke_config(root, tmp_path / "resumed", "trainer.max_steps=5", *extra))
     assert [m["step"] for m in _metrics(tmp_path / "resumed")] == [1, 2, 3, 4, 5]
     main_plain(smoke_config(root, tmp_path / "resumed", "trainer.max_steps=10", *extra))
-    a, b = _metrics(tmp_path / "straight"), _metrics(tmp_path / "resumed")
-    assert [m["step"] for m in b] == list(range(1, 11))
-    assert [m["stage"] for m in b] == ["I"] * 8 + ["II"] * 2
-    keys = ["loss", "dense_fg", "dense_bg", "entropy", "pseudo", "singular", "lr", "grad_norm"]
-    assert [[m[k] for k in keys] for m in a] == [[m[k] for k in keys] for m in b]
     state = checkpointing.load_latest(tmp_path / "resumed" / "checkpoints")
     assert state["step"] == 10 and state["stage"] == "II" and state["data_position"] == {
         "epoch": 0, "batch": 2, "lanes": 2, "world_size": 1, "epoch_data_errors": 0}
     assert {"model", "optimizer", "rng", "schedule", "counters"} <= set(state)
     kept = checkpointing.list_checkpoints(tmp_path / "resumed" / "checkpoints")
     assert [p.name for p in kept] == ["step-00000005.pt", "step-00000008.pt", "step-00000010.pt"]
+    main_plain(smoke_config(root, tmp_path / "resumed", "trainer.max_steps=14", *extra))
+    a, b = _metrics(tmp_path / "straight"), _metrics(tmp_path / "resumed")
+    assert [m["step"] for m in b] == list(range(1, 15))
+    assert [m["stage"] for m in b] == ["I"] * 8 + ["II"] * 4 + ["III"] * 2
+    assert {"depth", "camera", "scale", "singular", "entropy", "pseudo"} <= set(b[-1]["terms"])
+    keys = ["loss", "dense_fg", "dense_bg", "depth", "camera", "scale", "entropy", "pseudo", "singular",
+            "lr", "grad_norm"]
+    assert [[m.get(k) for k in keys] for m in a] == [[m.get(k) for k in keys] for m in b]
 
 
 def test_stages_freeze_by_pattern_and_start_from_previous_stage(root, tmp_path):

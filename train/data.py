@@ -358,7 +358,8 @@ def build_loader(cfg: LoaderConfig | Mapping | None = None, **kwargs) -> Loader:
     (B,S,H,W,3), depth (B,S,H,W), intrinsics (B,S,3,3), cam2world (B,S,4,4) (world = clip's first
     camera, mean point distance 1), motion (B,) (0 none, 1 dense rigid, 2 sparse tracks),
     instance_map (B,H,W), instance_se3 (B,S,K+1,4,4), track_uv (B,N,2), track_xyz (B,S,N,3),
-    track_valid/track_vis (B,S,N), jitter (B,4), scale (B,), dataset (B,), episode (B,), errors.
+    track_valid/track_vis (B,S,N), track_count (B,) (tracks surviving the clip's visibility filter, before any
+    `max_tracks` cap), jitter (B,4), scale (B,), dataset (B,), episode (B,), errors.
     """
     if cfg is not None and not isinstance(cfg, LoaderConfig):
         kwargs = {**dict(cfg), **kwargs}
