@@ -19,7 +19,8 @@ loss:
   lambda_base: 1.0
   point_error: mse         # released: MSE on displacements
   dense: 20000.0           # released: 10 * 2000
-  alpha: 1.0               # released: background MSE has the same weight
+  alpha: 1.0               # DEVIATION (released): paper "alpha downweights the background" (L_dense =
+                           # L_fg + alpha L_bg); the released code gives the bg MSE the same weight, 1
   entropy: 1.0             # released: 10 * 0.1, fg and bg means added
   pseudo: 1.0              # paper term, absent from the released code: our weight
   singular: 100.0          # paper term, absent from the released code: our weight (2000 kept a

@@ -19,8 +19,10 @@ loss:
   lambda_base: 1.0
   point_error: mse
   dense: 20000.0
-  alpha: 1.0
-  sparse: 10000.0          # released (broken) track branch: 10 * 1000
+  alpha: 1.0               # DEVIATION (released): paper "alpha downweights the background"; released: 1
+  sparse: 10000.0          # released (broken) track branch: 10 * 1000. DEVIATION (released): paper
+                           # "L_sparse = sum_{u in M} l(p_u, p'_u)", a sum; released and here a mean over the
+                           # valid (track, frame) pairs, so the weight does not grow with the track count
   entropy: 1.0
   pseudo: 1.0
   singular: 100.0          # our weight, see stage I
