@@ -73,7 +73,11 @@ def clip_counts(shards: Path, clips: int, seed: int) -> np.ndarray:
                           jitter={"enabled": False}, max_tracks=None, batch_size=1, num_workers=0, seed=seed,
                           batches_per_epoch=clips, shuffle_buffer=8)
     loader.set_position(0, 0)
-    return np.array([int(b["track_count"][0]) for b in loader])
+    counts, errors = [], 0
+    for b in loader:
+        counts.append(int(b["track_count"][0]))
+        errors += int(b["errors"])  # clips skipped before this one (e.g. no depth point to set the scale)
+    return np.array(counts), errors
 
 
 def main() -> None:
@@ -93,15 +97,16 @@ def main() -> None:
         raw = args.root or tmp / "raw"
         totals = None if args.root else generate(raw, args.scenes, args.frames, args.tracks_min, args.tracks_max,
                                                  args.lifetime, args.seed)
-        result = {"scenes": args.scenes if totals else None, "tracks_per_scene": totals}
+        result = {"scenes": args.scenes if totals else None, "tracks_per_scene": totals, "lifetime": args.lifetime,
+                  "frames": args.frames}
         for level in ("scene", "window"):
             rep = convert(raw, tmp / level, level)
             entry = {"filter_counts": rep["totals"].get("filter_counts"), "samples": rep["totals"]["samples"],
                      "scene_valid_points": sorted(s["counts"]["scene_valid_points"] for s in rep["scenes"]
                                                   if s.get("counts") and s["counts"]["scene_valid_points"] is not None)}
             if rep["totals"]["samples"]:
-                n = clip_counts(tmp / level / "stereo4d" / "train", args.clips, args.seed)
-                entry["clips"] = {"count": int(n.size), "under_10k": float((n < 10000).mean()),
+                n, errors = clip_counts(tmp / level / "stereo4d" / "train", args.clips, args.seed)
+                entry["clips"] = {"count": int(n.size), "skipped_clips": errors, "under_10k": float((n < 10000).mean()),
                                   "under_5k": float((n < 5000).mean()), "median": float(np.median(n)),
                                   "p10": float(np.percentile(n, 10)), "p90": float(np.percentile(n, 90)),
                                   "max": int(n.max())}

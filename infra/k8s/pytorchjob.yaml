@@ -22,7 +22,7 @@ spec:
               args:
                 - >-
                   NNODES=$WORLD_SIZE NPROC_PER_NODE=8 RDZV_ENDPOINT=$MASTER_ADDR:$MASTER_PORT RDZV_ID=sm4rt-train
-                  infra/torchrun_train.sh curriculum=paper run_dir=/data/runs/sm4rt data.root=/data/shards
+                  infra/torchrun_train.sh curriculum=paper run_dir=/data/runs/sm4rt data.root=/data/shards da3_weights=/data/weights/da3-giant.safetensors
               resources:
                 limits: {nvidia.com/gpu: 8, cpu: "64", memory: 512Gi}
               volumeMounts:

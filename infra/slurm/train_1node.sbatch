@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One node, 8 GPUs:   sbatch infra/slurm/train_1node.sbatch curriculum=paper run_dir=/shared/runs/sm4rt
+# One node, 8 GPUs:   sbatch infra/slurm/train_1node.sbatch curriculum=paper run_dir=/shared/runs/sm4rt da3_weights=/shared/weights/da3-giant.safetensors
 # Extra arguments are Hydra overrides for `python -m train.run`. On preemption or the time limit
 # (SIGUSR1 five minutes before) the job requeues itself and the trainer resumes from run_dir.
 #SBATCH --job-name=sm4rt-train

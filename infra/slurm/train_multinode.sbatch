@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Several nodes, 8 GPUs each:   sbatch --nodes=4 infra/slurm/train_multinode.sbatch curriculum=paper run_dir=/shared/runs/sm4rt
+# Several nodes, 8 GPUs each:   sbatch --nodes=4 infra/slurm/train_multinode.sbatch curriculum=paper run_dir=/shared/runs/sm4rt da3_weights=/shared/weights/da3-giant.safetensors
 # One torchrun per node (srun, one task per node), c10d rendezvous on the first node of the
 # allocation. run_dir must be on storage all nodes share. Requeue and resume as in train_1node.sbatch.
 #SBATCH --job-name=sm4rt-train
