@@ -432,3 +432,30 @@ def test_an_error_in_a_thread_lane_reaches_the_consumer(root, monkeypatch):
         list(loader)
     with pytest.raises(ValueError, match="worker_mode"):
         build_loader(shards=root / "kubric" / "train", worker_mode="fibre", batches_per_epoch=1)
+
+
+def test_uncapped_tracks_pad_to_the_batch_and_count_each_clip():
+    """max_tracks=None: every surviving track is kept, the batch pads to its largest clip (a clip
+    with no surviving track included), and track_count says how many each clip had."""
+    from train.clips import ClipSpec, collate, make_clip
+
+    spec = ClipSpec(4, 42, 56)
+    clips = []
+    for seed, keep in ((0, None), (1, 0)):
+        sample = _sparse_track_sample(6, seed)
+        if keep == 0:
+            sample.tracks["track_vis"][:] = False  # nothing visible at any clip start
+        from pipeline import shards as shard_io
+
+        raw = shard_io.decode_sample(shard_io.encode_sample(sample))
+        clips.append(make_clip(raw, spec, np.random.default_rng(seed), dict(CLIP_CFG, max_tracks=None), augment=False))
+    n0 = clips[0]["track_count"]
+    assert 0 < n0 <= 40 and clips[0]["track_uv"].shape == (n0, 2) and clips[1]["track_count"] == 0
+    batch = collate(clips, 4, 42, 56, None)
+    assert batch["track_uv"].shape == (2, n0, 2) and batch["track_xyz"].shape == (2, 4, n0, 3)
+    assert batch["track_count"].tolist() == [n0, 0]
+    np.testing.assert_array_equal(batch["track_uv"][0], clips[0]["track_uv"])
+    assert not batch["track_valid"][1].any()
+    capped = collate([make_clip(raw, spec, np.random.default_rng(0), dict(CLIP_CFG, max_tracks=8), augment=False)],
+                     4, 42, 56, 8)
+    assert capped["track_uv"].shape == (1, 8, 2)

@@ -309,9 +309,11 @@ def collate(clips: list[dict], frames: int, height: int, width: int, max_tracks:
         if "instance_se3" in c:
             batch["instance_map"][i] = c["instance_map"]
             batch["instance_se3"][i, :, : c["instance_se3"].shape[1]] = c["instance_se3"]
-        if "track_uv" in c:
-            for name in ("track_uv", "track_xyz", "track_valid", "track_vis"):
-                batch[name][i] = c[name]
+        if "track_uv" in c:  # a clip's n tracks fill the first n slots (uncapped: n varies per clip)
+            n = c["track_uv"].shape[0]
+            batch["track_uv"][i, :n] = c["track_uv"]
+            for name in ("track_xyz", "track_valid", "track_vis"):
+                batch[name][i, :, :n] = c[name]
     return batch
 
 
