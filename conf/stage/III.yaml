@@ -58,6 +58,7 @@ settings:                  # datasets (the paper gives no weights), freeze and l
       entropy: 1.0
       pseudo: 1.0
       singular: 100.0      # our weight, see stage I
+  # rigid / nonrigid: the same weights as `all` (and its deviations, alpha and the sparse mean), minus one term
   rigid:                   # static sets (VKITTI2 has dense-rigid cars) + Kubric
     datasets: {arkitscenes: 1.0, hypersim: 1.0, scannetpp: 1.0, vkitti2: 1.0, waymo: 1.0, kubric: 1.0}
     freeze: []
