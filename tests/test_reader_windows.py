@@ -89,3 +89,21 @@ def test_sparse_depth_keeps_the_nearest_point_per_pixel():
     assert (d > 0).sum() == 2  # the point behind the camera is dropped
     uv, _ = geo.project(pts[0, :3], k)
     assert np.allclose(uv[2], [5.5, 4.5])
+
+
+def test_flat_name_is_the_command_line_override(tmp_path):
+    """`python -m pipeline.preprocess dataset=stereo4d dataset.min_valid_points=5` composes (the yaml
+    declares the flat names) and reaches the reader's options."""
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from pipeline.sources import build_source
+
+    conf = str(Path(__file__).resolve().parent.parent / "conf")
+    with initialize_config_dir(config_dir=conf, version_base="1.3"):
+        cfg = compose("preprocess", overrides=["dataset=stereo4d", f"dataset.root={tmp_path}",
+                                               "dataset.min_valid_points=5", "dataset.density_level=window"])
+    opts = build_source(OmegaConf.to_container(cfg, resolve=True)).options
+    assert (opts.min_valid_points, opts.density_level, opts.min_track_length) == (5, "window", 2)
