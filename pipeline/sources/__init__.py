@@ -63,6 +63,15 @@ def _mcap(cfg):
                       splits=ds.get("splits"))
 
 
+def _rosbag(cfg):
+    from .recording import RecordingOptions
+    from .rosbag import RosbagOptions, RosbagSource
+
+    ds = cfg["dataset"]
+    return RosbagSource(ds["root"], _window_options(cfg, alignment={"mode": "pose"}), RecordingOptions.from_config(ds),
+                        RosbagOptions.from_config(ds), splits=ds.get("splits"))
+
+
 def _static_options(cfg, **defaults):
     from ..static_windows import StaticOptions
 
@@ -114,7 +123,7 @@ def _waymo(cfg):
 
 
 SOURCES = {"kubric": _kubric, "movi_f": _movi_f, "stereo4d": _stereo4d, "pointodyssey": _pointodyssey,
-           "dynamic_replica": _dynamic_replica, "mcap": _mcap,
+           "dynamic_replica": _dynamic_replica, "mcap": _mcap, "rosbag": _rosbag,
            "vkitti2": _vkitti2, "scannetpp": _scannetpp, "arkitscenes": _arkitscenes,
            "hypersim": _hypersim, "waymo": _waymo}
 
