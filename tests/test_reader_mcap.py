@@ -18,7 +18,7 @@ HW = (84, SIZE)
 def config(root, out, **dataset):
     cfg = job_config(root, out)
     cfg["dataset"].update({"name": "mcap", "window": {"window_length": 4, "min_window_frames": 2},
-                           "topics": {"depth": "/camera/depth"}})
+                           "topics": {"depth": "/camera/depth"}, "chunk_windows": None})
     cfg["dataset"].update(dataset)
     return cfg
 
@@ -34,7 +34,8 @@ def samples(out):
 @pytest.mark.parametrize("encoding", ["protobuf", "json"])
 def test_cameras_depth_and_images_match_the_recording(tmp_path, encoding):
     scene = fd.make_scene(num_frames=8, hw=HW, seed=31)
-    fd.write_mcap(tmp_path / "rec_a.mcap", scene, encoding=encoding, extra_images=2)  # 2 trailing images, no pose
+    # poses stamped with the images (a transform is the pose at its own stamp: interpolated, not matched)
+    fd.write_mcap(tmp_path / "rec_a.mcap", scene, encoding=encoding, extra_images=2, pose_jitter_ns=0)  # 2 trailing images, no pose
     result = run_job(config(tmp_path, tmp_path / "out"), None)
     assert result.failed == 0
     got = samples(tmp_path / "out")
@@ -81,7 +82,7 @@ def test_bad_input_is_reported_per_scene(tmp_path):
     assert rep["good"]["status"] == "written"
     assert rep["nocal"]["status"] == "failed" and "no CameraCalibration on /camera/calibration" in rep["nocal"]["reason"]
     assert rep["nopose"]["status"] == "failed" and "no camera poses" in rep["nopose"]["reason"]
-    assert rep["late"]["status"] == "failed" and "has a pose within 10.0 ms" in rep["late"]["reason"]
+    assert rep["late"]["status"] == "failed" and "has a pose world -> cam_optical within 10.0 ms" in rep["late"]["reason"]
     assert rep["trunc"]["status"] == "failed" and "trunc.mcap" in rep["trunc"]["reason"]
     assert not any("traceback" in v for v in rep.values())
     assert list(samples(tmp_path / "out")) == ["mcap_train_good_000"]

@@ -1,5 +1,6 @@
-# MCAP recordings (robots, phones): <root>/*.mcap or <root>/<split>/*.mcap (or root = one .mcap file).
-# Foxglove schemas, protobuf or JSON encoded (see pipeline/sources/mcap.py). No built-in sample: root is required.
+# Foxglove-schema MCAP recordings: <root>/*.mcap or <root>/<split>/*.mcap (or root = one .mcap file).
+# Protobuf or JSON encoded (see pipeline/sources/mcap.py; ROS 2 bags stored as MCAP: dataset=rosbag).
+# No built-in sample: root is required.
 name: mcap
 root: null
 splits: null
@@ -7,12 +8,16 @@ default_split: train
 topics:
   image: /camera/image           # foxglove.CompressedImage or foxglove.RawImage
   calibration: /camera/calibration   # foxglove.CameraCalibration (required)
-  pose: /tf                      # foxglove.FrameTransform(s) world -> camera, or foxglove.PoseInFrame (required)
+  pose: /tf                      # foxglove.FrameTransform(s) (a transform tree), or foxglove.PoseInFrame (required)
+  static_pose: /tf_static        # FrameTransform(s) that hold at all times (absent: none)
   depth: null                    # optional: RawImage 16UC1/32FC1 or 16-bit PNG
-world_frame: world
+world_frame: null                # null = the root of the camera's transform tree
 camera_frame: null               # null = the images' frame_id
-sync_tolerance_ms: 20.0          # image <-> pose / depth matching by message timestamp
+camera_axes: optical             # Foxglove camera frames are optical (x right, y down, z forward)
+sync_tolerance_ms: 20.0          # transform interpolation and depth matching by timestamp
 depth_scale: 0.001               # 16-bit depth units -> metres (millimetres)
+undistort: false                 # true: plumb_bob / rational_polynomial / equidistant undone with OpenCV
+chunk_windows: 1                 # windows per job scene (time chunk); null = a whole file is one scene
 window:
   window_length: 48
   window_stride: null

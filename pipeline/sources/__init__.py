@@ -57,10 +57,11 @@ def _dynamic_replica(cfg):
 
 def _mcap(cfg):
     from .mcap import McapOptions, McapSource
+    from .recording import RecordingOptions
 
     ds = cfg["dataset"]
     return McapSource(ds["root"], _window_options(cfg, alignment={"mode": "pose"}), McapOptions.from_config(ds),
-                      splits=ds.get("splits"))
+                      splits=ds.get("splits"), recording=RecordingOptions.from_config(ds))
 
 
 def _rosbag(cfg):

@@ -1,23 +1,23 @@
-"""MCAP recordings (robots, phones): camera images, calibration, camera poses, optional depth.
+"""Foxglove-schema MCAP recordings (robots, phones): camera images, calibration, camera poses, optional depth.
 
-One `.mcap` file is one scene (`<root>/*.mcap` or `<root>/<split>/*.mcap`, or root is one file).
-Topics are configured (`dataset.topics`). Messages use the Foxglove schemas, protobuf-encoded
-(decoded from the FileDescriptorSet the recording carries, with the `protobuf` runtime only) or
-JSON-encoded (bytes as base64):
+One `.mcap` file is one recording (`<root>/*.mcap` or `<root>/<split>/*.mcap`, or root is one file),
+cut into time chunks like every recording (see recording.py). Topics are configured
+(`dataset.topics`). Messages use the Foxglove schemas, protobuf-encoded (decoded from the
+FileDescriptorSet the recording carries, with the `protobuf` runtime only) or JSON-encoded (bytes as
+base64):
 - images: `foxglove.CompressedImage` (jpeg/png/webp) or `foxglove.RawImage` (rgb8, bgr8, rgba8,
   bgra8, mono8);
-- calibration: `foxglove.CameraCalibration`, K row-major in pixels; Foxglove's camera frame is the
-  optical frame (x right, y down, z forward), i.e. OpenCV's, and K is taken as OpenCV pixel
-  centres; K[0] == 0 (uncalibrated) is an error; distortion is recorded in meta, not undone;
-- poses: `foxglove.FrameTransform(s)` with parent = `world_frame` and child = the camera frame (the
-  pose of the child in the parent, i.e. cam2world; rotation quaternion in x, y, z, w order), or
-  `foxglove.PoseInFrame` (the camera's pose in `frame_id`);
+- calibration: `foxglove.CameraCalibration` (K, distortion model and D, R, P); Foxglove's camera
+  frame is the optical frame (x right, y down, z forward), i.e. OpenCV's, and K is taken as OpenCV
+  pixel centres;
+- poses: `foxglove.FrameTransform(s)` on the pose topic (and `static_pose_topic`, default
+  /tf_static, whose transforms hold at all times): every parent -> child edge goes into one
+  transform tree, and the camera's pose is the chain world -> ... -> camera frame, resolved as for
+  ROS bags (recording.py); or `foxglove.PoseInFrame` (the camera's pose in `frame_id`);
 - depth (optional): RawImage 16UC1/mono16 (times `depth_scale`, default millimetres) or 32FC1
   (metres), or a 16-bit PNG CompressedImage.
-Frames are the image messages; each is matched to the nearest pose (and depth) by message
-timestamp within `sync_tolerance_ms`. Images without a pose are dropped and counted in meta.
-ROS 2 (cdr) recordings need `mcap-ros2-support`, which this reader does not use; they are
-reported as such. Recordings have no tracks: samples carry motion "none".
+ROS 2 bags stored as MCAP (cdr messages) are read by `dataset=rosbag`; this reader says so.
+Recordings have no tracks: samples carry motion "none".
 """
 from __future__ import annotations
 
@@ -28,13 +28,15 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from .. import geometry as geo
 from ..image_files import decode_image
 from ..shards import Sample
-from ..windows import TrackScene, WindowOptions, iter_window_samples
+from ..windows import WindowOptions, iter_window_samples
 from .base import SceneError, SceneRef, sanitise_key
+from .recording import (Calibration, Frame, RecordingData, RecordingOptions, TfTree, chunk_location,
+                        decode_raw_image, parse_location, plan_chunks, pose_matrix, recording_scene)
+
+TF_MARGIN_NS = 1_000_000_000  # transforms read this far beyond a chunk's time range (as for ROS bags)
 
 
 @dataclass
@@ -42,20 +44,13 @@ class McapOptions:
     image_topic: str = "/camera/image"
     calibration_topic: str = "/camera/calibration"
     pose_topic: str = "/tf"
+    static_pose_topic: str | None = "/tf_static"
     depth_topic: str | None = None
-    world_frame: str = "world"
-    camera_frame: str | None = None  # None: the images' frame_id
-    sync_tolerance_ms: float = 20.0
-    depth_scale: float = 0.001  # 16-bit depth units -> metres
-    default_split: str = "train"
 
     @classmethod
     def from_config(cls, ds: dict) -> "McapOptions":
         topics = ds.get("topics") or {}
-        values = {f"{k}_topic": v for k, v in topics.items()}
-        values.update({k: ds[k] for k in ("world_frame", "camera_frame", "sync_tolerance_ms", "depth_scale",
-                                            "default_split") if k in ds})
-        return cls(**values)
+        return cls(**{f"{k}_topic": v for k, v in topics.items()})
 
 
 # --------------------------------------------------------------------------- decoding
@@ -123,45 +118,34 @@ def _bytes(value) -> bytes:
 
 def decode_image_message(msg: dict, schema_name: str, what: str) -> np.ndarray:
     if schema_name.endswith("CompressedImage"):
-        image = decode_image(_bytes(msg.get("data", b"")), what)
-    elif schema_name.endswith("RawImage"):
-        w, h, enc = int(msg.get("width", 0)), int(msg.get("height", 0)), msg.get("encoding", "")
-        dtypes = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "rgba8": (np.uint8, 4), "bgra8": (np.uint8, 4),
-                  "mono8": (np.uint8, 1), "8UC1": (np.uint8, 1), "mono16": ("<u2", 1), "16UC1": ("<u2", 1),
-                  "32FC1": ("<f4", 1)}
-        if enc not in dtypes:
-            raise SceneError(f"{what}: RawImage encoding {enc!r} is not supported")
-        dtype, ch = dtypes[enc]
-        row = w * ch * np.dtype(dtype).itemsize
-        step = int(msg.get("step", 0)) or row
-        data = _bytes(msg.get("data", b""))
-        if w <= 0 or h <= 0 or step < row or len(data) < step * (h - 1) + row:
-            raise SceneError(f"{what}: RawImage {w}x{h} {enc} with step {step} needs more than its {len(data)} bytes")
-        rows = np.frombuffer(data[: step * h].ljust(step * h, b"\0"), np.uint8).reshape(h, step)[:, :row]
-        image = np.ascontiguousarray(rows).view(dtype).reshape(h, w, ch).squeeze(-1) if ch == 1 else \
-            np.ascontiguousarray(rows).view(dtype).reshape(h, w, ch)
-        if enc.startswith("bgr"):
-            image = image[..., [2, 1, 0] + ([3] if ch == 4 else [])]
-        image = image.astype(np.dtype(dtype).newbyteorder("="))
-    else:
-        raise SceneError(f"{what}: schema {schema_name} is not an image (CompressedImage or RawImage)")
-    return image
+        return decode_image(_bytes(msg.get("data", b"")), what)
+    if schema_name.endswith("RawImage"):
+        return decode_raw_image(int(msg.get("width", 0)), int(msg.get("height", 0)), msg.get("encoding", ""),
+                                int(msg.get("step", 0)), _bytes(msg.get("data", b"")), what)
+    raise SceneError(f"{what}: schema {schema_name} is not an image (CompressedImage or RawImage)")
 
 
-def _pose(translation: dict, rotation: dict) -> np.ndarray:
-    q = [rotation.get(k, 0.0) for k in ("x", "y", "z", "w")]
-    if not np.isfinite(q).all() or np.linalg.norm(q) < 1e-9:
-        raise SceneError(f"pose has an invalid quaternion {q}")
-    t = [translation.get(k, 0.0) for k in ("x", "y", "z")]
-    return geo.se3(Rotation.from_quat(q).as_matrix(), t)  # scipy's default order is (x, y, z, w)
+def _time_range(start, stop) -> dict:
+    """[start, stop) for McapReader.iter_messages (mcap >= 1.3 renamed start_time / end_time)."""
+    import inspect
+
+    from mcap.reader import McapReader
+
+    if "starting_at" in inspect.signature(McapReader.iter_messages).parameters:
+        return {"starting_at": start, "ending_before": stop}
+    return {"start_time": start, "end_time": stop}
 
 
-def _nearest(stamps: np.ndarray, t: int, tol_ns: float) -> int | None:
-    if stamps.size == 0:
-        return None
-    i = int(np.searchsorted(stamps, t))
-    best = min((j for j in (i - 1, i) if 0 <= j < stamps.size), key=lambda j: abs(int(stamps[j]) - t))
-    return best if abs(int(stamps[best]) - t) <= tol_ns else None
+def _xyz(v: dict) -> list[float]:
+    return [v.get(k, 0.0) for k in ("x", "y", "z")]
+
+
+def _quat(q: dict) -> list[float]:
+    return [q.get(k, 0.0) for k in ("x", "y", "z", "w")]
+
+
+def _frame(stamp: int, schema: str, msg: dict, what: str) -> Frame:
+    return Frame(stamp, msg.get("frame_id", ""), lambda: decode_image_message(msg, schema, what))
 
 
 # --------------------------------------------------------------------------- the source
@@ -173,145 +157,142 @@ class McapSource:
     name = "mcap"
 
     def __init__(self, root: str | Path, options: WindowOptions, mcap_options: McapOptions,
-                 splits: list[str] | None = None):
+                 splits: list[str] | None = None, recording: RecordingOptions | None = None):
         self.root = Path(root)
         self.options = options
         self.mcap = mcap_options
+        self.rec = recording or RecordingOptions()
         self.splits = splits
 
-    def list_scenes(self) -> list[SceneRef]:
+    def files(self) -> list[tuple[str, Path]]:
         if self.root.is_file():
-            return [SceneRef(sanitise_key(self.root.stem), self.mcap.default_split, str(self.root))]
+            return [(self.rec.default_split, self.root)]
         if not self.root.is_dir():
             raise FileNotFoundError(f"dataset root {self.root} is neither a folder nor an .mcap file")
-        refs = []
+        out = []
         for path in sorted(self.root.glob("*.mcap")) + sorted(self.root.glob("*/*.mcap")):
             rel = path.relative_to(self.root).parts
-            split = rel[0] if len(rel) > 1 else self.mcap.default_split
-            refs.append(SceneRef(sanitise_key(path.stem), split, str(path)))
-        return [r for r in refs if not self.splits or r.split in self.splits]
+            out.append((rel[0] if len(rel) > 1 else self.rec.default_split, path))
+        return [(s, p) for s, p in out if not self.splits or s in self.splits]
 
-    def _read(self, path: Path) -> dict[str, list]:
-        """Messages of the configured topics as (stamp_ns, schema name, plain dict), per topic."""
-        from mcap.exceptions import McapError
+    def _chunks(self, path: Path) -> list[tuple[int, int]]:
+        """Time chunks from the summary's statistics; one chunk when the file has none (or is broken)."""
         from mcap.reader import make_reader
 
-        o = self.mcap
-        topics = [t for t in (o.image_topic, o.calibration_topic, o.pose_topic, o.depth_topic) if t]
-        out: dict[str, list] = {t: [] for t in topics}
-        decoder = _ProtobufDecoder()
         try:
             with open(path, "rb") as f:
-                reader = make_reader(f)
-                for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
-                    enc = channel.message_encoding
-                    if enc == "protobuf":
-                        msg = _plain(decoder.decode(schema, message.data))
-                    elif enc == "json":
-                        msg = json.loads(message.data)
-                    elif enc == "cdr":
-                        raise SceneError(f"topic {channel.topic} is ROS 2 (cdr); install mcap-ros2-support to read it "
-                                         "(this reader decodes protobuf and JSON Foxglove messages)")
-                    else:
-                        raise SceneError(f"topic {channel.topic}: message encoding {enc!r} is not supported")
-                    name = schema.name if schema is not None else ""
-                    out[channel.topic].append((_stamp_ns(msg, message.log_time), name, msg))
+                summary = make_reader(f).get_summary()
+        except Exception:  # noqa: BLE001 - read_scene reports an unreadable file
+            return []
+        if summary is None or summary.statistics is None:
+            return []
+        stats = summary.statistics
+        ids = [c.id for c in summary.channels.values() if c.topic == self.mcap.image_topic]
+        count = sum(stats.channel_message_counts.get(i, 0) for i in ids)
+        return plan_chunks(stats.message_start_time, stats.message_end_time, count, self.options,
+                           self.rec.chunk_windows)
+
+    def list_scenes(self) -> list[SceneRef]:
+        refs = []
+        for split, path in self.files():
+            key = sanitise_key(path.stem)
+            chunks = self._chunks(path)
+            if len(chunks) <= 1:
+                refs.append(SceneRef(key, split, str(path)))
+            else:
+                refs.extend(SceneRef(f"{key}-{i:05d}", split, chunk_location(str(path), c)) for i, c in enumerate(chunks))
+        return refs
+
+    def _messages(self, path: Path, topics: list[str], start=None, stop=None):
+        """(topic, stamp_ns, log time, schema name, plain dict) of the topics in log-time order."""
+        from mcap.reader import make_reader
+
+        decoder = _ProtobufDecoder()
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True,
+                                                                 **_time_range(start, stop)):
+                enc = channel.message_encoding
+                if enc == "protobuf":
+                    msg = _plain(decoder.decode(schema, message.data))
+                elif enc == "json":
+                    msg = json.loads(message.data)
+                elif enc in ("cdr", "ros1"):
+                    kind = "ROS 2 (cdr)" if enc == "cdr" else "ROS 1"
+                    raise SceneError(f"topic {channel.topic} is a {kind} message ({schema.name if schema else '?'}): "
+                                     "this is a ROS bag, read it with dataset=rosbag")
+                else:
+                    raise SceneError(f"topic {channel.topic}: message encoding {enc!r} is not supported")
+                yield channel.topic, _stamp_ns(msg, message.log_time), message.log_time, \
+                    (schema.name if schema is not None else ""), msg
+
+    def read(self, path: Path, chunk: tuple[int, int] | None) -> RecordingData:
+        from mcap.exceptions import McapError
+
+        o = self.mcap
+        lo, hi = chunk if chunk else (None, None)
+        images, depth = [], ([] if o.depth_topic else None)
+        tree = TfTree()
+        poses_in_frame = []
+        calibration = None
+
+        def add_transforms(stamp, schema, msg, static):
+            if schema.endswith("FrameTransforms") or schema.endswith("FrameTransform"):
+                for tf in msg.get("transforms", []) if schema.endswith("FrameTransforms") else [msg]:
+                    parent, child = tf.get("parent_frame_id", ""), tf.get("child_frame_id", "")
+                    tree.add(parent, child, _stamp_ns(tf, stamp),
+                             pose_matrix(_xyz(tf.get("translation", {})), _quat(tf.get("rotation", {})),
+                                         f"FrameTransform {parent} -> {child}"), static)
+            elif schema.endswith("PoseInFrame"):
+                poses_in_frame.append((stamp, msg))
+
+        try:
+            if o.static_pose_topic:
+                for _, stamp, _, schema, msg in self._messages(path, [o.static_pose_topic]):
+                    add_transforms(stamp, schema, msg, True)
+            for start, stop in ((lo, hi), (None, None)) if chunk else ((None, None),):
+                for _, stamp, _, schema, msg in self._messages(path, [o.calibration_topic], start, stop):
+                    if schema.endswith("CameraCalibration"):
+                        calibration = Calibration.from_fields(msg.get("K"), msg.get("D"), msg.get("R"), msg.get("P"),
+                                                              msg.get("distortion_model"), msg.get("width"),
+                                                              msg.get("height"), msg.get("frame_id"),
+                                                              f"CameraCalibration on {o.calibration_topic}")
+                        break
+                if calibration is not None:
+                    break
+            wanted = [t for t in (o.image_topic, o.pose_topic, o.depth_topic) if t]
+            margin = (None if lo is None else lo - TF_MARGIN_NS, None if hi is None else hi + TF_MARGIN_NS)
+            for topic, stamp, log_time, schema, msg in self._messages(path, wanted, *margin):
+                if topic == o.image_topic:
+                    if (lo is None or log_time >= lo) and (hi is None or log_time < hi):
+                        images.append(_frame(stamp, schema, msg, f"image {len(images)}"))
+                elif topic == o.depth_topic:
+                    depth.append(_frame(stamp, schema, msg, f"depth {len(depth)}"))
+                else:
+                    add_transforms(stamp, schema, msg, False)
         except SceneError:
             raise
         except (McapError, OSError, ValueError, EOFError, KeyError) as exc:
             raise SceneError(f"{path.name}: unreadable MCAP ({type(exc).__name__}: {exc})") from exc
         except Exception as exc:  # protobuf's DecodeError and struct errors of a truncated record
             raise SceneError(f"{path.name}: undecodable message ({type(exc).__name__}: {exc})") from exc
-        return out
-
-    def read_scene(self, ref: SceneRef) -> TrackScene:
-        o = self.mcap
-        path = Path(ref.location)
-        topics = self._read(path)
-        images = topics[o.image_topic]
-        if not images:
-            raise SceneError(f"no messages on the image topic {o.image_topic}")
-        calibs = [m for _, s, m in topics[o.calibration_topic] if s.endswith("CameraCalibration")]
-        if not calibs:
+        if calibration is None:
             raise SceneError(f"no CameraCalibration on {o.calibration_topic}: intrinsics are required")
-        cal = calibs[0]
-        k = np.asarray(cal.get("K", []), np.float64)
-        if k.size != 9 or not np.isfinite(k).all() or k[0] == 0:
-            raise SceneError(f"CameraCalibration K is {k.tolist()} (uncalibrated or malformed)")
-        k = k.reshape(3, 3)
-        camera_frame = o.camera_frame or images[0][2].get("frame_id") or cal.get("frame_id")
+        camera = self.rec.camera_frame or (images[0].frame_id if images else "") or calibration.frame_id
+        for stamp, msg in poses_in_frame:  # the camera's pose in frame_id: an edge of the same tree
+            p = msg.get("pose", {})
+            tree.add(msg.get("frame_id") or self.rec.world_frame or "world", camera, stamp,
+                     pose_matrix(_xyz(p.get("position", {})), _quat(p.get("orientation", {})), "PoseInFrame"))
+        return RecordingData(name=path.name, images=images, calibration=calibration, tf=tree, depth=depth,
+                             topics={"image": o.image_topic, "calibration": o.calibration_topic,
+                                     "pose": o.pose_topic, "depth": o.depth_topic},
+                             calibration_topic=o.calibration_topic)
 
-        pose_stamps, poses = [], []
-        for stamp, schema, msg in topics[o.pose_topic]:
-            if schema.endswith("FrameTransforms") or schema.endswith("FrameTransform"):
-                for tf in msg.get("transforms", [msg]) if schema.endswith("FrameTransforms") else [msg]:
-                    if tf.get("parent_frame_id") == o.world_frame and tf.get("child_frame_id") == camera_frame:
-                        pose_stamps.append(_stamp_ns(tf, stamp))
-                        poses.append(_pose(tf.get("translation", {}), tf.get("rotation", {})))
-            elif schema.endswith("PoseInFrame"):
-                if msg.get("frame_id", o.world_frame) == o.world_frame:
-                    pose_stamps.append(stamp)
-                    p = msg.get("pose", {})
-                    poses.append(_pose(p.get("position", {}), p.get("orientation", {})))
-        if not poses:
-            raise SceneError(f"no camera poses: no {o.world_frame} -> {camera_frame} FrameTransform or PoseInFrame "
-                             f"on {o.pose_topic}")
-        order = np.argsort(pose_stamps, kind="stable")
-        pose_stamps, poses = np.asarray(pose_stamps, np.int64)[order], np.stack(poses)[order]
-        depth_msgs = sorted(topics.get(o.depth_topic, []) if o.depth_topic else [], key=lambda m: m[0])
-        depth_stamps = np.asarray([m[0] for m in depth_msgs], np.int64)
-        tol = o.sync_tolerance_ms * 1e6
-
-        frames, unmatched, no_depth = [], 0, 0
-        for stamp, schema, msg in sorted(images, key=lambda m: m[0]):
-            j = _nearest(pose_stamps, stamp, tol)
-            if j is None:
-                unmatched += 1
-                continue
-            d = _nearest(depth_stamps, stamp, tol) if o.depth_topic else None
-            no_depth += int(o.depth_topic is not None and d is None)
-            frames.append((stamp, schema, msg, poses[j], d))
-        if not frames:
-            raise SceneError(f"none of {len(images)} images has a pose within {o.sync_tolerance_ms} ms")
-        first = decode_image_message(frames[0][2], frames[0][1], "image 0")
-        hw = first.shape[:2]
-        if cal.get("width") and cal.get("height") and (int(cal["height"]), int(cal["width"])) != hw:
-            raise SceneError(f"calibration is for {cal['width']}x{cal['height']}, images are {hw[1]}x{hw[0]}")
-
-        def load_rgb(idx):
-            out = []
-            for i in idx:
-                image = decode_image_message(frames[i][2], frames[i][1], f"image {i}")
-                if image.ndim == 2:
-                    image = np.repeat(image[..., None], 3, -1)
-                if image.shape[:2] != hw or image.dtype != np.uint8:
-                    raise SceneError(f"image {i}: {image.shape} {image.dtype}, image 0 is {hw} uint8")
-                out.append(image[..., :3])
-            return np.stack(out)
-
-        def load_depth(idx):
-            out = np.zeros((len(idx),) + hw, np.float32)
-            for n, i in enumerate(idx):
-                d = frames[i][4]
-                if d is None:
-                    continue
-                _, schema, msg = depth_msgs[d]
-                raw = decode_image_message(msg, schema, f"depth {d}")
-                if raw.shape != hw:
-                    raise SceneError(f"depth {d} is {raw.shape}, images are {hw}")
-                z = raw.astype(np.float32) * (np.float32(o.depth_scale) if raw.dtype == np.uint16 else 1.0)
-                out[n] = np.where(np.isfinite(z) & (z > 0), z, 0.0)
-            return out
-
-        n = len(frames)
-        extra = {"source": {"file": path.name, "camera_frame": camera_frame, "world_frame": o.world_frame,
-                            "distortion_model": cal.get("distortion_model"), "distortion": list(cal.get("D", [])),
-                            "images": len(images), "images_without_pose": unmatched,
-                            "images_without_depth": no_depth}}
-        return TrackScene(dataset=self.name, scene_id=ref.scene_id, split=ref.split, num_frames=n, source_hw=hw,
-                          intrinsics=np.repeat(k[None], n, 0), cam2world=np.stack([f[3] for f in frames]),
-                          load_rgb=load_rgb, load_depth=load_depth if o.depth_topic else None, load_tracks=None,
-                          frame_ids=[int(f[0]) for f in frames], extra_meta=extra)
+    def read_scene(self, ref: SceneRef):
+        path, chunk = parse_location(ref.location)
+        data = self.read(Path(path), chunk)
+        extra = {"file": Path(path).name, **({"time_range_ns": list(chunk)} if chunk else {})}
+        return recording_scene(data, self.name, ref.scene_id, ref.split, self.rec, extra, chunked=chunk is not None)
 
     def convert(self, ref: SceneRef) -> Iterator[Sample]:
         yield from iter_window_samples(self.read_scene(ref), self.options)

@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from .. import geometry as geo
 from ..windows import TrackScene, WindowOptions
-from .base import SceneError
+from .base import SceneError, SceneFiltered
 
 # The pose of a REP 105 optical frame in its REP 103 body frame: optical x = -body y, optical
 # y = -body z, optical z = body x (the usual camera_link -> camera_optical_frame static transform).
@@ -338,7 +338,7 @@ def check_monotonic(stamps: list[int], what: str) -> None:
 
 
 def recording_scene(data: RecordingData, dataset: str, scene_id: str, split: str, opts: RecordingOptions,
-                    extra: dict | None = None) -> TrackScene:
+                    extra: dict | None = None, chunked: bool = False) -> TrackScene:
     images = data.images
     if not images:
         raise SceneError(f"no messages on the image topic {data.topics.get('image')}")
@@ -358,7 +358,8 @@ def recording_scene(data: RecordingData, dataset: str, scene_id: str, split: str
         poses = poses @ BODY_FROM_OPTICAL
     keep = np.flatnonzero(ok)
     if keep.size == 0:
-        raise SceneError(f"none of {len(images)} images has a pose {world} -> {camera_frame} within "
+        # A time chunk of a longer recording: its neighbours carry on, this one is reported filtered.
+        raise (SceneFiltered if chunked else SceneError)(f"none of {len(images)} images has a pose {world} -> {camera_frame} within "
                          f"{opts.sync_tolerance_ms} ms without extrapolation ({drops['outside_tf_range']} outside the "
                          f"transforms' time range, {drops['tf_gap']} in a gap)")
     frames = [images[i] for i in keep]

@@ -322,7 +322,7 @@ class RosbagSource:
         path, chunk = parse_location(ref.location)
         data = self.read(Path(path), chunk)
         extra = {"time_range_ns": list(chunk)} if chunk else {}
-        return recording_scene(data, self.name, ref.scene_id, ref.split, self.rec, extra)
+        return recording_scene(data, self.name, ref.scene_id, ref.split, self.rec, extra, chunked=chunk is not None)
 
     def convert(self, ref: SceneRef) -> Iterator[Sample]:
         yield from iter_window_samples(self.read_scene(ref), self.options)
