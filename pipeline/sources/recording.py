@@ -351,6 +351,9 @@ def recording_scene(data: RecordingData, dataset: str, scene_id: str, split: str
         raise SceneError("the images have no frame id; set dataset.camera_frame")
     if len(data.tf) == 0:
         raise SceneError(f"no camera poses: no transforms or pose messages ({data.topics.get('pose')})")
+    if camera_frame not in data.tf.frames():
+        raise SceneError(f"no transform path to the camera frame {camera_frame!r}: it is not in the transform tree "
+                         f"({data.tf.describe()}); set dataset.camera_frame or add the transforms")
     world = opts.world_frame or data.tf.root(camera_frame)
     stamps = np.asarray([f.stamp for f in images], np.int64)
     poses, ok, drops = data.tf.lookup(world, camera_frame, stamps, opts.tol_ns)

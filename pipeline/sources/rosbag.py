@@ -271,7 +271,9 @@ class RosbagSource:
                                              f"transform {tf.header.frame_id} -> {tf.child_frame_id}"), static)
 
                 static_topics = [t for t in topics.tf if t.endswith("_static")]
-                for conn, _, raw in reader.messages(connections=[c for t in static_topics for c in conns[t]]):
+                static_conns = [c for t in static_topics for c in conns[t]]
+                # (no connections would mean every message to rosbags)
+                for conn, _, raw in reader.messages(connections=static_conns) if static_conns else ():
                     add_tf(deser(raw, conn.msgtype), True)
                 lo, hi = (None, None) if chunk is None else chunk
                 calibration = None
