@@ -151,11 +151,16 @@ def run_group(cfg: dict, group: Group, out_dir: str) -> dict:
         entry = {"split": ref.split, "scene": ref.scene_id, "location": ref.location}
         start = time.perf_counter()
         try:
-            encoded = [encode_sample(sample, cfg["shard"]["jpeg_quality"]) for sample in source.convert(ref)]
+            encoded, details = [], None
+            for sample in source.convert(ref):
+                encoded.append(encode_sample(sample, cfg["shard"]["jpeg_quality"]))
+                details = details or sample.meta.get("report_details")  # a reader's counts (e.g. dropped frames)
             if not encoded:
                 raise SceneFiltered("the scene produced no samples")
             shards = sorted({writer.write(e) for e in encoded})
             entry.update(status="written", samples=len(encoded), shards=shards)
+            if details:
+                entry["details"] = details
         except SceneFiltered as exc:
             entry.update(status="filtered", reason=str(exc))
         except SceneError as exc:

@@ -64,6 +64,7 @@ class BagSpec:
     tf: bool = True
     tf_offset_ns: int = 5_000_000  # TF samples this far after each image stamp
     tf_skip: tuple = ()  # image indices whose surrounding TF samples are left out (a gap)
+    tf_times: tuple = ()  # explicit odom -> base_link sample stamps instead of the 30 Hz stream
     image_frame: str = "camera_color_optical_frame"
     optical_in_tree: bool = True  # False: the tree ends at camera_link (a body frame)
     image_topic: str = "/camera/color/image_raw"
@@ -127,6 +128,9 @@ def _messages(spec: BagSpec, ts, ros1: bool):
             statics.append(("camera_link", "camera_color_optical_frame", BODY_FROM_OPTICAL))
         msg = T["tf2_msgs/msg/TFMessage"](transforms=[tf_stamped(T0, p, c, m) for p, c, m in statics])
         out.append(("/tf_static", "tf2_msgs/msg/TFMessage", T0, msg))
+        for tt in spec.tf_times:
+            out.append(("/tf", "tf2_msgs/msg/TFMessage", T0, T["tf2_msgs/msg/TFMessage"](
+                transforms=[tf_stamped(tt, "odom", "base_link", odom_from_base(tt)[0])])))
     stamps = [T0 + i * PERIOD for i in range(spec.frames)]
     if spec.backwards_at is not None:
         i = spec.backwards_at
@@ -169,7 +173,7 @@ def _messages(spec: BagSpec, ts, ros1: bool):
                 dmsg = ("sensor_msgs/msg/CompressedImage",
                         compressed(dt, spec.image_frame, "16UC1; compressedDepth png", head + buf.tobytes()))
             out.append(("/camera/aligned_depth_to_color/image_raw", dmsg[0], log + 2_000_000, dmsg[1]))
-        if spec.tf and i not in spec.tf_skip and (i - 1) not in spec.tf_skip:
+        if spec.tf and not spec.tf_times and i not in spec.tf_skip and (i - 1) not in spec.tf_skip:
             # TF at 30 Hz, each sample tf_offset_ns after the image stamp (so images are interpolated)
             tt = T0 + i * PERIOD + spec.tf_offset_ns
             if i == 0:  # one sample before the first image too (no extrapolation needed)

@@ -193,8 +193,10 @@ def test_job_bad_input_each_reported_the_rest_completes(tmp_path):
     rb.write_bag(root / "noinfo", rb.BagSpec(frames=4, camera_info=False), "sqlite3")
     rb.write_bag(root / "nopath", rb.BagSpec(frames=4, image_frame="camera2_optical_frame"), "mcap")
     rb.write_bag(root / "backwards", rb.BagSpec(frames=6, backwards_at=2), "mcap")
-    rb.write_bag(root / "late", rb.BagSpec(frames=6, tf_offset_ns=15_000_000), "mcap")  # TF 15/18 ms from images
-    result = run_job(config(root, tmp_path / "out", world_frame="map", sync_tolerance_ms=10.0), None)
+    # TF only 100 ms before and 300 ms after the first image: every image lies in a gap of 400 ms
+    rb.write_bag(root / "late", rb.BagSpec(frames=6, tf_times=(rb.T0 - 100_000_000, rb.T0 + 300_000_000)), "mcap")
+    rb.write_bag(root / "gap", rb.BagSpec(frames=8, tf_skip=(5,)), "mcap")  # 2 frames dropped, the rest written
+    result = run_job(config(root, tmp_path / "out", world_frame="map", sync_tolerance_ms=20.0), None)
     rep = report(tmp_path / "out")
     assert rep["good"]["status"] == "written" and rep["good1"]["status"] == "written"
     reasons = {k: v.get("reason", "") for k, v in rep.items()}
@@ -203,11 +205,14 @@ def test_job_bad_input_each_reported_the_rest_completes(tmp_path):
     assert "no camera calibration" in reasons["noinfo"]
     assert "no transform path to the camera frame 'camera2_optical_frame'" in reasons["nopath"]
     assert "image (/camera/color/image_raw) timestamps go backwards: message 3" in reasons["backwards"]
-    assert "within 10.0 ms without extrapolation" in reasons["late"] and "6 in a gap" in reasons["late"]
+    assert "within 20.0 ms without extrapolation" in reasons["late"] and "6 in a gap" in reasons["late"]
+    assert rep["gap"]["status"] == "written" and rep["gap"]["details"] == {
+        "images": 8, "images_without_pose": 2, "dropped": {"outside_tf_range": 0, "tf_gap": 2},
+        "images_without_depth": 0}
     assert result.failed == 6 and not any("traceback" in v for v in rep.values())
     keys = sorted(s["__key__"] for s in shards.iter_samples(tmp_path / "out" / "rosbag"))
-    assert keys == ["rosbag_train_good1_000", "rosbag_train_good1_004", "rosbag_train_good_000",
-                    "rosbag_train_good_004"]
+    assert keys == ["rosbag_train_gap_000", "rosbag_train_good1_000", "rosbag_train_good1_004",
+                    "rosbag_train_good_000", "rosbag_train_good_004"]
 
 
 def test_long_bag_in_time_chunks_with_ray_and_resume(tmp_path, ray_local):

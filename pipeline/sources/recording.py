@@ -420,7 +420,9 @@ def recording_scene(data: RecordingData, dataset: str, scene_id: str, split: str
     return TrackScene(dataset=dataset, scene_id=scene_id, split=split, num_frames=n, source_hw=hw,
                       intrinsics=np.repeat(k[None], n, 0), cam2world=c2w, load_rgb=load_rgb,
                       load_depth=load_depth if data.depth is not None else None, load_tracks=None,
-                      frame_ids=[int(f.stamp) for f in frames], extra_meta={"source": source})
+                      frame_ids=[int(f.stamp) for f in frames],
+                      extra_meta={"source": source, "report_details": {
+                          k: source[k] for k in ("images", "images_without_pose", "dropped", "images_without_depth")}})
 
 
 # --------------------------------------------------------------------------- time chunks
