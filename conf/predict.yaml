@@ -19,6 +19,7 @@ outputs:
   ply: true
   mcap: true
 mcap:
+  encoding: json        # json (JSON schemas) | protobuf (written by the Foxglove SDK, its published schemas)
   point_stride: 2       # every k-th pixel (both axes) in /pred/points
   max_tracks: 256       # track lines in /pred/tracks
   tail: 8               # frames of track history drawn (also in the video)

@@ -35,14 +35,14 @@ Outputs in ``out=``:
   ``ply/frame_NNN.ply`` the tracked frame-0 points at frame t (binary PLY, RGB)
   ``scene.mcap``       Foxglove: /camera/image (CompressedImage), /camera/calibration
                        (CameraCalibration), /tf (FrameTransform world -> camera), /pred/points
-                       (PointCloud, world), /pred/tracks (SceneUpdate, track lines); JSON
-                       message encoding with JSON schemas (no protobuf code generation)
+                       (PointCloud, world), /pred/tracks (SceneUpdate, track lines); JSON with
+                       JSON schemas, or ``mcap.encoding=protobuf``: written by the Foxglove SDK
+                       with its published schemas (model/export_mcap.py)
   ``summary.json``     config, checkpoint, device, shapes, files, timings
 """
 
 from __future__ import annotations
 
-import base64
 import json
 import sys
 import time
@@ -343,141 +343,6 @@ def write_ply(path: Path, points: np.ndarray, colors: np.ndarray) -> int:
     return int(rec.size)
 
 
-# --------------------------------------------------------------------------- MCAP (Foxglove)
-
-_TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
-_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
-_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
-_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
-_COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"}}
-_B64 = {"type": "string", "contentEncoding": "base64"}
-
-
-def _obj(title: str, props: dict) -> dict:
-    return {"title": title, "type": "object", "properties": props}
-
-
-# JSON schemas written from the Foxglove message definitions (field names and meanings);
-# Foxglove's panels key on the schema name.
-SCHEMAS = {
-    "foxglove.CompressedImage": _obj("foxglove.CompressedImage", {
-        "timestamp": _TIME, "frame_id": {"type": "string"}, "data": _B64, "format": {"type": "string"}}),
-    "foxglove.CameraCalibration": _obj("foxglove.CameraCalibration", {
-        "timestamp": _TIME, "frame_id": {"type": "string"}, "width": {"type": "integer"},
-        "height": {"type": "integer"}, "distortion_model": {"type": "string"},
-        **{k: {"type": "array", "items": {"type": "number"}} for k in ("D", "K", "R", "P")}}),
-    "foxglove.FrameTransform": _obj("foxglove.FrameTransform", {
-        "timestamp": _TIME, "parent_frame_id": {"type": "string"}, "child_frame_id": {"type": "string"},
-        "translation": _VEC3, "rotation": _QUAT}),
-    "foxglove.PointCloud": _obj("foxglove.PointCloud", {
-        "timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE, "point_stride": {"type": "integer"},
-        "fields": {"type": "array", "items": _obj("foxglove.PackedElementField", {
-            "name": {"type": "string"}, "offset": {"type": "integer"}, "type": {"type": "integer"}})},
-        "data": _B64}),
-    "foxglove.SceneUpdate": _obj("foxglove.SceneUpdate", {
-        "deletions": {"type": "array", "items": {"type": "object"}},
-        "entities": {"type": "array", "items": _obj("foxglove.SceneEntity", {
-            "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"}, "lifetime": _TIME,
-            "frame_locked": {"type": "boolean"},
-            "lines": {"type": "array", "items": _obj("foxglove.LinePrimitive", {
-                "type": {"type": "integer"}, "pose": _POSE, "thickness": {"type": "number"},
-                "scale_invariant": {"type": "boolean"}, "points": {"type": "array", "items": _VEC3},
-                "color": _COLOR, "colors": {"type": "array", "items": _COLOR},
-                "indices": {"type": "array", "items": {"type": "integer"}}})}})}}),
-}
-TOPICS = {  # topic -> schema
-    "/camera/image": "foxglove.CompressedImage",
-    "/camera/calibration": "foxglove.CameraCalibration",
-    "/tf": "foxglove.FrameTransform",
-    "/pred/points": "foxglove.PointCloud",
-    "/pred/tracks": "foxglove.SceneUpdate",
-}
-FLOAT32, UINT8, LINE_LIST = 7, 1, 2  # foxglove NumericType / LinePrimitive.Type values
-IDENTITY_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
-
-
-def _stamp(ns: int) -> dict:
-    return {"sec": int(ns // 1_000_000_000), "nsec": int(ns % 1_000_000_000)}
-
-
-def write_mcap(path: Path, images, cam2world, intrinsics, tracks, fps: float, *, point_stride: int = 2,
-               max_tracks: int = 256, tail: int = 8, jpeg_quality: int = 90) -> dict[str, int]:
-    """One Foxglove-viewable MCAP of a prediction; returns messages written per topic."""
-    import cv2
-    from mcap.well_known import MessageEncoding, SchemaEncoding
-    from mcap.writer import CompressionType, Writer
-    from scipy.spatial.transform import Rotation
-
-    s, h, w = images.shape[:3]
-    colors = images[0].reshape(-1, 3)
-    flat = tracks.reshape(s, -1, 3).astype(np.float32)
-    vv, uu = np.meshgrid(np.arange(0, h, point_stride), np.arange(0, w, point_stride), indexing="ij")
-    cloud_idx = (vv * w + uu).reshape(-1)
-    track_idx = grid_indices(h, w, max_tracks)
-    track_rgba = [{"r": c[0] / 255, "g": c[1] / 255, "b": c[2] / 255, "a": 1.0} for c in colors[track_idx].tolist()]
-    rec_dtype = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgba", "u1", 4)])
-    counts = {t: 0 for t in TOPICS}
-    with open(path, "wb") as f:
-        writer = Writer(f, compression=CompressionType.ZSTD)
-        writer.start(profile="", library="sm4rt-platform model.predict")
-        schema_ids = {name: writer.register_schema(name=name, encoding=SchemaEncoding.JSONSchema,
-                                                   data=json.dumps(schema).encode()) for name, schema in SCHEMAS.items()}
-        channels = {topic: writer.register_channel(topic=topic, message_encoding=MessageEncoding.JSON,
-                                                   schema_id=schema_ids[schema]) for topic, schema in TOPICS.items()}
-
-        def emit(topic: str, ns: int, msg: dict) -> None:
-            writer.add_message(channels[topic], log_time=ns, publish_time=ns, sequence=counts[topic],
-                               data=json.dumps(msg, separators=(",", ":")).encode())
-            counts[topic] += 1
-
-        for t in range(s):
-            ns = int(round(t * 1e9 / fps))
-            stamp = _stamp(ns)
-            ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(images[t], cv2.COLOR_RGB2BGR),
-                                   [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
-            if not ok:
-                raise RuntimeError(f"JPEG encoding of frame {t} failed")
-            emit("/camera/image", ns, {"timestamp": stamp, "frame_id": "camera", "format": "jpeg",
-                                       "data": base64.b64encode(jpg.tobytes()).decode()})
-            k = intrinsics[t].astype(np.float64)
-            emit("/camera/calibration", ns, {
-                "timestamp": stamp, "frame_id": "camera", "width": int(w), "height": int(h),
-                "distortion_model": "plumb_bob", "D": [0.0] * 5, "K": k.reshape(-1).tolist(),
-                "R": np.eye(3).reshape(-1).tolist(),
-                "P": [k[0, 0], 0.0, k[0, 2], 0.0, 0.0, k[1, 1], k[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0]})
-            # FrameTransform is the pose of the child (camera) in the parent (world): cam2world.
-            qx, qy, qz, qw = Rotation.from_matrix(cam2world[t, :3, :3].astype(np.float64)).as_quat()
-            tx, ty, tz = (float(v) for v in cam2world[t, :3, 3])
-            emit("/tf", ns, {"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": "camera",
-                             "translation": {"x": tx, "y": ty, "z": tz},
-                             "rotation": {"x": float(qx), "y": float(qy), "z": float(qz), "w": float(qw)}})
-            pts = flat[t, cloud_idx]
-            ok_pts = np.isfinite(pts).all(axis=1)
-            rec = np.zeros(int(ok_pts.sum()), rec_dtype)
-            rec["x"], rec["y"], rec["z"] = pts[ok_pts, 0], pts[ok_pts, 1], pts[ok_pts, 2]
-            rec["rgba"][:, :3], rec["rgba"][:, 3] = colors[cloud_idx][ok_pts], 255
-            emit("/pred/points", ns, {
-                "timestamp": stamp, "frame_id": "world", "pose": IDENTITY_POSE, "point_stride": rec_dtype.itemsize,
-                "fields": [{"name": n, "offset": o, "type": ty} for n, o, ty in
-                           (("x", 0, FLOAT32), ("y", 4, FLOAT32), ("z", 8, FLOAT32), ("red", 12, UINT8),
-                            ("green", 13, UINT8), ("blue", 14, UINT8), ("alpha", 15, UINT8))],
-                "data": base64.b64encode(rec.tobytes()).decode()})
-            seg_pts, seg_cols = [], []
-            for a in range(max(0, t - tail), t):
-                p, q = flat[a, track_idx], flat[a + 1, track_idx]
-                for j in np.flatnonzero(np.isfinite(p).all(1) & np.isfinite(q).all(1)):
-                    seg_pts += [dict(zip("xyz", map(float, p[j]))), dict(zip("xyz", map(float, q[j])))]
-                    seg_cols += [track_rgba[j], track_rgba[j]]
-            lines = [{"type": LINE_LIST, "pose": IDENTITY_POSE, "thickness": 2.0, "scale_invariant": True,
-                      "points": seg_pts, "color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}, "colors": seg_cols,
-                      "indices": []}] if seg_pts else []
-            emit("/pred/tracks", ns, {"deletions": [], "entities": [{
-                "timestamp": stamp, "frame_id": "world", "id": "tracks", "lifetime": {"sec": 0, "nsec": 0},
-                "frame_locked": False, "lines": lines}]})
-        writer.finish()
-    return counts
-
-
 # --------------------------------------------------------------------------- the command
 
 
@@ -554,10 +419,14 @@ def predict(cfg: dict) -> dict:
             files["ply"].append(name)
     if o["mcap"]:
         m = cfg["mcap"]
-        counts = write_mcap(out_dir / "scene.mcap", images, arrays["cam2world"], arrays["intrinsics"],
-                            arrays["tracks"], fps, point_stride=int(m["point_stride"]), max_tracks=int(m["max_tracks"]),
-                            tail=int(m["tail"]), jpeg_quality=int(m["jpeg_quality"]))
-        files["mcap"] = {"path": "scene.mcap", "messages": counts}
+        from .export_mcap import write_scene_mcap
+
+        encoding = str(m.get("encoding", "json"))
+        counts = write_scene_mcap(out_dir / "scene.mcap", images, arrays["cam2world"], arrays["intrinsics"],
+                                  arrays["tracks"], fps, grid_indices(h, w, int(m["max_tracks"])), encoding=encoding,
+                                  point_stride=int(m["point_stride"]), tail=int(m["tail"]),
+                                  jpeg_quality=int(m["jpeg_quality"]))
+        files["mcap"] = {"path": "scene.mcap", "encoding": encoding, "messages": counts}
 
     summary = {"input": str(cfg["input"]), "frames": s, "size_hw": [h, w], "fps": fps, "device": str(device),
                "checkpoint": ckpt_info, "num_bases": int(arrays["weights"].shape[-1]),

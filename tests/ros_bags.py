@@ -42,15 +42,15 @@ def camera_pose(t_ns, world="map") -> np.ndarray:
     return base @ BASE_FROM_CAMLINK @ BODY_FROM_OPTICAL
 
 
-def depth_map(i: int) -> np.ndarray:
+def depth_map(i: int, hw=HW) -> np.ndarray:
     """Metres, mm-exact: a slanted plane that changes per frame."""
-    h, w = HW
+    h, w = hw
     yy, xx = np.mgrid[0:h, 0:w]
     return np.round(1.0 + 0.01 * xx + 0.02 * yy + 0.05 * i, 3)
 
 
-def rgb_image(i: int) -> np.ndarray:
-    h, w = HW
+def rgb_image(i: int, hw=HW) -> np.ndarray:
+    h, w = hw
     yy, xx = np.mgrid[0:h, 0:w]
     return np.stack([(xx * 2 + 7 * i) % 256, (yy * 3) % 256, np.full_like(xx, 60 + i)], -1).astype(np.uint8)
 
@@ -75,6 +75,8 @@ class BagSpec:
     distortion: tuple = (0.0, 0.0, 0.0, 0.0, 0.0)
     model: str = "plumb_bob"
     extra: list = field(default_factory=list)
+    hw: tuple = HW
+    k: np.ndarray = field(default_factory=lambda: K.copy())
 
 
 def _typestore(ros1: bool):
@@ -135,8 +137,8 @@ def _messages(spec: BagSpec, ts, ros1: bool):
     if spec.backwards_at is not None:
         i = spec.backwards_at
         stamps[i], stamps[i + 1] = stamps[i + 1], stamps[i]
-    h, w = HW
-    k = K
+    h, w = spec.hw
+    k = spec.k
     for i, t in enumerate(stamps):
         log = T0 + i * PERIOD + 1_000_000
         if spec.camera_info:
@@ -149,19 +151,19 @@ def _messages(spec: BagSpec, ts, ros1: bool):
             info_fields.update({(n.upper() if ros1 else n): v for n, v in mats.items()})
             out.append(("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", log,
                         T["sensor_msgs/msg/CameraInfo"](**info_fields)))
-        rgb = rgb_image(i)
+        rgb = rgb_image(i, spec.hw)
         for topic in (spec.image_topic,) + tuple(spec.extra_image_topics):
             if spec.image in ("jpeg", "png"):
                 ok, buf = cv2.imencode("." + ("jpg" if spec.image == "jpeg" else "png"), rgb[..., ::-1])
                 out.append((topic, "sensor_msgs/msg/CompressedImage", log,
                             compressed(t, spec.image_frame, spec.image, buf.tobytes())))
             else:
-                img = {"rgb8": rgb, "bgr8": rgb[..., ::-1], "rgba8": np.dstack([rgb, np.full(HW, 255, np.uint8)]),
-                       "bgra8": np.dstack([rgb[..., ::-1], np.full(HW, 255, np.uint8)]),
+                img = {"rgb8": rgb, "bgr8": rgb[..., ::-1], "rgba8": np.dstack([rgb, np.full(spec.hw, 255, np.uint8)]),
+                       "bgra8": np.dstack([rgb[..., ::-1], np.full(spec.hw, 255, np.uint8)]),
                        "mono8": rgb[..., 0]}.get(spec.image, rgb)
                 out.append((topic, "sensor_msgs/msg/Image", log, image_msg(t, spec.image_frame, img, spec.image)))
         if spec.depth:
-            z = depth_map(i)
+            z = depth_map(i, spec.hw)
             dt = t + 2_000_000  # depth stamped 2 ms after colour
             if spec.depth == "16UC1":
                 dmsg = ("sensor_msgs/msg/Image", image_msg(dt, spec.image_frame, np.round(z * 1000).astype("<u2"), "16UC1"))
