@@ -16,7 +16,7 @@ RUN pip install --upgrade pip \
     && pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cu128 \
     && pip install -c infra/docker/constraints.txt \
         numpy scipy webdataset "ray[default]" hydra-core omegaconf opencv-python-headless pillow tifffile \
-        mcap tqdm entmax safetensors protobuf crc32c scikit-learn pyyaml tensorboard pytest pytest-timeout \
+        mcap rosbags foxglove-sdk tqdm entmax safetensors protobuf crc32c scikit-learn pyyaml tensorboard pytest pytest-timeout \
         hydra-submitit-launcher submitit
 COPY . .
 RUN pip install --no-deps -e . && python -c "import pipeline, model, train"
