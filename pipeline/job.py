@@ -155,6 +155,7 @@ def run_group(cfg: dict, group: Group, out_dir: str) -> dict:
             for sample in source.convert(ref):
                 encoded.append(encode_sample(sample, cfg["shard"]["jpeg_quality"]))
                 details = details or sample.meta.get("report_details")  # a reader's counts (e.g. dropped frames)
+            sample = None  # the last window's arrays are not kept while the next scene converts
             if not encoded:
                 raise SceneFiltered("the scene produced no samples")
             shards = sorted({writer.write(e) for e in encoded})

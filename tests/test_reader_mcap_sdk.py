@@ -32,7 +32,7 @@ def _tf(t, parent, child, m):
                           rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
 
 
-def write_sdk_mcap(path, frames=8, calibration=True, jpeg=False):
+def write_sdk_mcap(path, frames=8, calibration=True, jpeg=False, tf_frames=None):
     import cv2
     from foxglove.channels import (CameraCalibrationChannel, CompressedImageChannel, FrameTransformsChannel,
                                    RawImageChannel)
@@ -68,6 +68,8 @@ def write_sdk_mcap(path, frames=8, calibration=True, jpeg=False):
             depth.log(RawImage(timestamp=_ts(t), frame_id=frame, width=w, height=h, encoding="16UC1", step=2 * w,
                                data=mm.tobytes()), log_time=log)
             tt = t + 5_000_000
+            if tf_frames is not None and i >= tf_frames:
+                continue  # the transforms stop: later images would need extrapolation
             tf.log(FrameTransforms(transforms=[_tf(tt, "odom", "base_link", rb.odom_from_base(tt)[0])]),
                    log_time=log + 5_000_000)
     return path
@@ -92,6 +94,15 @@ def test_frame_transform_chain_intrinsics_and_depth(tmp_path):
     assert scene.extra_meta["source"]["world_frame"] == "map"
     odom = source(path, chunk_windows=None, world_frame="odom").read_scene(ref)
     np.testing.assert_allclose(odom.cam2world, rb.camera_pose(stamps, world="odom"), atol=1e-9)
+
+
+def test_images_past_the_last_transform_are_dropped_and_counted(tmp_path):
+    path = write_sdk_mcap(tmp_path / "sdk.mcap", frames=8, tf_frames=5)  # last sample 5 ms after image 4
+    src = source(path, chunk_windows=None)
+    scene = src.read_scene(src.list_scenes()[0])
+    np.testing.assert_array_equal(scene.frame_ids, rb.T0 + np.arange(5) * rb.PERIOD)
+    assert scene.extra_meta["source"]["dropped"] == {"outside_tf_range": 3, "tf_gap": 0}
+    assert scene.extra_meta["report_details"]["images_without_pose"] == 3
 
 
 def test_time_chunks_of_an_sdk_recording(tmp_path):

@@ -13,6 +13,7 @@ import pytest
 from pipeline import geometry as geo
 from pipeline import shards
 from pipeline.job import run_job
+from pipeline.sources.base import SceneError
 from pipeline.sources.recording import RecordingOptions
 from pipeline.sources.rosbag import RosbagOptions, RosbagSource
 from pipeline.windows import WindowOptions
@@ -213,6 +214,18 @@ def test_job_bad_input_each_reported_the_rest_completes(tmp_path):
     keys = sorted(s["__key__"] for s in shards.iter_samples(tmp_path / "out" / "rosbag"))
     assert keys == ["rosbag_train_gap_000", "rosbag_train_good1_000", "rosbag_train_good1_004",
                     "rosbag_train_good_000", "rosbag_train_good_004"]
+
+
+@pytest.mark.parametrize("kind", ["sqlite3", "ros1"])
+def test_truncated_bags_are_reported(tmp_path, kind):
+    path = rb.write_bag(bag_path(tmp_path, "cut", kind), rb.BagSpec(frames=4), kind)
+    target = path if kind == "ros1" else next(path.glob("*.db3"))
+    data = target.read_bytes()
+    target.write_bytes(data[: len(data) // 2])
+    src = source(path)
+    (ref,) = src.list_scenes()
+    with pytest.raises(SceneError, match="unreadable bag .*(damaged|malformed)"):
+        src.read_scene(ref)
 
 
 def test_long_bag_in_time_chunks_with_ray_and_resume(tmp_path, ray_local):
