@@ -8,7 +8,9 @@ frame (/tf + /tf_static), no depth. Each conversion runs in a fresh subprocess (
 num_workers=0, so the number is one core's) that reports frames/s and its peak RSS; the same is
 done for a bag of one window and for one `--windows` times longer, which shows whether memory
 follows the recording's length (it should not: one time chunk = one window is read at a time).
-A last run converts the long bag with 2 Ray workers (chunks in parallel tasks).
+Then the long bag is read and decoded alone (no windows or shards: the reader's own cost), and
+converted with 2 Ray workers (chunks in parallel tasks, after a warm-up job that starts Ray and
+both workers; the RSS there is the driver's).
 """
 from __future__ import annotations
 
@@ -42,7 +44,7 @@ def write(path: Path, frames: int, storage: str) -> Path:
 
 def config(root: Path, out: Path, workers: int, window: int, long_side: int) -> dict:
     return {"output_dir": str(out), "num_workers": workers, "limit": None, "progress": False,
-            "resolution": {"long_side": long_side, "multiple": 14}, "shard": {"max_samples": 4, "jpeg_quality": 95},
+            "resolution": {"long_side": long_side, "multiple": 14}, "shard": {"max_samples": 1, "jpeg_quality": 95},
             "ray": {"address": None, "cpus_per_task": 1, "max_retries": 3, "object_store_memory": 300 * 2**20},
             "dataset": {"name": "rosbag", "root": str(root), "splits": None, "chunk_windows": 1,
                         "window": {"window_length": window, "min_window_frames": 12}, "alignment": {"mode": "pose"}}}
@@ -59,6 +61,23 @@ def child(args) -> None:
     get_typestore(Stores.ROS2_HUMBLE)  # rosbags builds its typestore once per process (about 1 s)
     baseline_mb = _rss_mb()
     cfg = config(Path(args.bag), Path(args.out), args.workers, args.window, args.long_side)
+    if args.reader_only:  # read, sync and decode every frame, no windows or shards
+        from pipeline.sources import build_source
+
+        source = build_source(cfg)
+        start = time.perf_counter()
+        frames = 0
+        for ref in source.list_scenes():
+            scene = source.read_scene(ref)
+            for a in range(0, scene.num_frames, args.window):
+                frames += len(scene.load_rgb(np.arange(a, min(a + args.window, scene.num_frames))))
+        print(json.dumps({"frames": frames, "seconds": time.perf_counter() - start, "failed": 0,
+                          "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                          "baseline_rss_mb": baseline_mb, "scenes": 0}))
+        return
+    if args.warmup:  # start Ray and its workers (and their imports) on another bag first
+        run_job(config(Path(args.warmup), Path(args.out) / "warmup", args.workers, args.window, args.long_side), None)
+        baseline_mb = _rss_mb()
     start = time.perf_counter()
     result = run_job(cfg, None)
     seconds = time.perf_counter() - start
@@ -75,9 +94,10 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-def run_child(bag: Path, out: Path, workers: int, args) -> dict:
+def run_child(bag: Path, out: Path, workers: int, args, reader_only: bool = False, warmup: Path | None = None) -> dict:
     cmd = [sys.executable, __file__, "--child", "--bag", str(bag), "--out", str(out), "--workers", str(workers),
-           "--window", str(args.window), "--long-side", str(args.long_side)]
+           "--window", str(args.window), "--long-side", str(args.long_side)] + (["--reader-only"] if reader_only else [])
+    cmd += ["--warmup", str(warmup)] if warmup else []
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     line = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout.strip().splitlines()[-1]
     return json.loads(line)
@@ -93,6 +113,8 @@ def main() -> None:
     p.add_argument("--bag")
     p.add_argument("--out")
     p.add_argument("--workers", type=int, default=0)
+    p.add_argument("--reader-only", action="store_true")
+    p.add_argument("--warmup")
     args = p.parse_args()
     if args.child:
         return child(args)
@@ -109,7 +131,12 @@ def main() -> None:
             rows.append({"windows": n_windows, "frames_in_bag": frames, "bag_mb": size / 2**20, "workers": 1,
                          **r, "write_s": written})
             print(rows[-1], flush=True)
-        r = run_child(tmp / f"bag{args.windows}", tmp / "out_ray", 2, args)
+        r = run_child(tmp / f"bag{args.windows}", tmp / "out_read", 0, args, reader_only=True)
+        rows.append({"windows": args.windows, "frames_in_bag": args.windows * args.window, "workers": "1, reader only",
+                     "bag_mb": rows[-1]["bag_mb"], **r})
+        print(rows[-1], flush=True)
+        warm = write(tmp / "warmup", 2 * args.window, args.storage)  # two chunks: both workers start
+        r = run_child(tmp / f"bag{args.windows}", tmp / "out_ray", 2, args, warmup=warm)
         rows.append({"windows": args.windows, "frames_in_bag": args.windows * args.window, "workers": 2,
                      "bag_mb": rows[-1]["bag_mb"], **r})  # RSS: the driver's; each Ray worker reads one chunk
         print(rows[-1], flush=True)

@@ -130,8 +130,9 @@ def _unreadable(path: Path, exc: Exception) -> SceneError:
 
 
 def _first(reader, conns, start=None, stop=None):
-    for conn, _, raw in reader.messages(connections=conns, start=start, stop=stop):
-        return conn, reader.deserialize(raw, conn.msgtype)
+    """(connection, message, bag time) of the first message, or None (rosbags reads lazily: cheap)."""
+    for conn, t, raw in reader.messages(connections=conns, start=start, stop=stop):
+        return conn, reader.deserialize(raw, conn.msgtype), t
     return None
 
 
@@ -146,6 +147,7 @@ class Topics:
     tf: list
     listing: str
     counts: dict
+    image_start: int | None = None  # bag time of the first image
 
 
 def discover(reader, o: RosbagOptions) -> Topics:
@@ -153,13 +155,14 @@ def discover(reader, o: RosbagOptions) -> Topics:
     info = reader.topics
     kinds = {t: i.msgtype for t, i in info.items()}
     counts = {t: int(i.msgcount) for t, i in info.items()}
-    images, depths = [], []
+    images, depths, starts = [], [], {}
     for topic, typ in sorted(kinds.items()):
         if typ not in (IMAGE, COMPRESSED):
             continue
         first = _first(reader, info[topic].connections) if counts[topic] else None
         tag = "" if first is None else (first[1].encoding if typ == IMAGE else first[1].format)
         is_depth = (tag in DEPTH_ENCODINGS) if typ == IMAGE else ("compresseddepth" in tag.lower())
+        starts[topic] = None if first is None else first[2]
         (depths if is_depth else images).append((topic, tag))
     infos = [t for t, k in sorted(kinds.items()) if k == INFO]
     poses = [t for t, k in sorted(kinds.items()) if k in POSE_TYPES]
@@ -200,7 +203,7 @@ def discover(reader, o: RosbagOptions) -> Topics:
         depth = pick("depth", o.depth_topic, [t for t, _ in depths], required=False)
     pose = pick("pose", o.pose_topic, poses) if (o.pose_topic or not tfs) else None
     return Topics(image, kinds[image], camera_info, depth, kinds.get(depth) if depth else None, pose, tfs, listing,
-                  {t: counts[t] for t in [image, camera_info, depth, pose, *tfs] if t})
+                  {t: counts[t] for t in [image, camera_info, depth, pose, *tfs] if t}, starts.get(image))
 
 
 # --------------------------------------------------------------------------- the source
@@ -243,8 +246,9 @@ class RosbagSource:
             try:
                 with _open(path) as reader:
                     topics = discover(reader, self.ros)
-                    chunks = plan_chunks(reader.start_time, reader.end_time, topics.counts[topics.image],
-                                         self.options, self.rec.chunk_windows)
+                    start = topics.image_start if topics.image_start is not None else reader.start_time
+                    chunks = plan_chunks(start, reader.end_time, topics.counts[topics.image], self.options,
+                                         self.rec.chunk_windows)
             except Exception:  # noqa: BLE001 - convert() reads it again and reports why, per recording
                 refs.append(SceneRef(key, split, str(path)))
                 continue
