@@ -96,8 +96,8 @@ def _rss_mb() -> float:
 
 def run_child(bag: Path, out: Path, workers: int, args, reader_only: bool = False, warmup: Path | None = None) -> dict:
     cmd = [sys.executable, __file__, "--child", "--bag", str(bag), "--out", str(out), "--workers", str(workers),
-           "--window", str(args.window), "--long-side", str(args.long_side)] + (["--reader-only"] if reader_only else [])
-    cmd += ["--warmup", str(warmup)] if warmup else []
+           "--window", str(args.window), "--long-side", str(args.long_side)]
+    cmd += (["--reader-only"] if reader_only else []) + (["--warmup", str(warmup)] if warmup else [])
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     line = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout.strip().splitlines()[-1]
     return json.loads(line)

@@ -313,7 +313,8 @@ def write_scene_mcap(path: Path, images, cam2world, intrinsics, tracks, fps: flo
         writer = Writer(f, compression=CompressionType.ZSTD)
         writer.start(profile="", library="sm4rt-platform model.predict")
         schema_ids = {name: writer.register_schema(name=name, encoding=SchemaEncoding.JSONSchema,
-                                                   data=json.dumps(schema).encode()) for name, schema in SCHEMAS.items()}
+                                                   data=json.dumps(schema).encode())
+                      for name, schema in SCHEMAS.items()}
         channels = {topic: writer.register_channel(topic=topic, message_encoding=MessageEncoding.JSON,
                                                    schema_id=schema_ids[schema]) for topic, schema in TOPICS.items()}
         for topic, ns, msg in messages:

@@ -66,6 +66,7 @@ class BagSpec:
     tf_skip: tuple = ()  # image indices whose surrounding TF samples are left out (a gap)
     tf_times: tuple = ()  # explicit odom -> base_link sample stamps instead of the 30 Hz stream
     image_frame: str = "camera_color_optical_frame"
+    depth_frame: str | None = None  # None: the image frame (depth registered to colour)
     optical_in_tree: bool = True  # False: the tree ends at camera_link (a body frame)
     image_topic: str = "/camera/color/image_raw"
     extra_image_topics: tuple = ()
@@ -109,8 +110,9 @@ def _messages(spec: BagSpec, ts, ros1: bool):
 
     def pose_msg(m):
         q = Rotation.from_matrix(m[:3, :3]).as_quat()
-        return T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=m[0, 3], y=m[1, 3], z=m[2, 3]),
-                                           orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]))
+        return T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=m[0, 3], y=m[1, 3], z=m[2, 3]),
+            orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]))
 
     def image_msg(t, frame, img, enc):
         img = np.ascontiguousarray(img)
@@ -165,15 +167,16 @@ def _messages(spec: BagSpec, ts, ros1: bool):
         if spec.depth:
             z = depth_map(i, spec.hw)
             dt = t + 2_000_000  # depth stamped 2 ms after colour
+            dframe = spec.depth_frame or spec.image_frame
             if spec.depth == "16UC1":
-                dmsg = ("sensor_msgs/msg/Image", image_msg(dt, spec.image_frame, np.round(z * 1000).astype("<u2"), "16UC1"))
+                dmsg = ("sensor_msgs/msg/Image", image_msg(dt, dframe, np.round(z * 1000).astype("<u2"), "16UC1"))
             elif spec.depth == "32FC1":
-                dmsg = ("sensor_msgs/msg/Image", image_msg(dt, spec.image_frame, z.astype("<f4"), "32FC1"))
+                dmsg = ("sensor_msgs/msg/Image", image_msg(dt, dframe, z.astype("<f4"), "32FC1"))
             else:
                 ok, buf = cv2.imencode(".png", np.round(z * 1000).astype(np.uint16))
                 head = np.array([0], "<i4").tobytes() + np.array([0, 0], "<f4").tobytes()
                 dmsg = ("sensor_msgs/msg/CompressedImage",
-                        compressed(dt, spec.image_frame, "16UC1; compressedDepth png", head + buf.tobytes()))
+                        compressed(dt, dframe, "16UC1; compressedDepth png", head + buf.tobytes()))
             out.append(("/camera/aligned_depth_to_color/image_raw", dmsg[0], log + 2_000_000, dmsg[1]))
         if spec.tf and not spec.tf_times and i not in spec.tf_skip and (i - 1) not in spec.tf_skip:
             # TF at 30 Hz, each sample tf_offset_ns after the image stamp (so images are interpolated)

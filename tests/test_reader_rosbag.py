@@ -103,6 +103,13 @@ def test_depth_encodings_in_metres(tmp_path, depth):
     np.testing.assert_allclose(got, np.stack([rb.depth_map(i) for i in range(3)]), atol=1e-5)
 
 
+def test_depth_of_another_camera_is_refused(tmp_path):
+    path = rb.write_bag(tmp_path / "rec", rb.BagSpec(frames=3, depth_frame="camera_depth_optical_frame"), "mcap")
+    with pytest.raises(SceneError, match="is in frame 'camera_depth_optical_frame'.*registered to the colour camera"):
+        scene_of(path)
+    assert scene_of(path, topics={"depth": "none"}).load_depth is None
+
+
 def test_optical_frame_reached_only_through_a_body_frame(tmp_path):
     """Images stamped in camera_link (x forward, REP 103) and no optical frame in the tree:
     camera_axes=body converts once, and gives the same cameras as the tree with the optical frame."""

@@ -33,8 +33,8 @@ from ..image_files import decode_image
 from ..shards import Sample
 from ..windows import WindowOptions, iter_window_samples
 from .base import SceneError, SceneRef, sanitise_key
-from .recording import (Calibration, Frame, RecordingData, RecordingOptions, TfTree, chunk_location,
-                        decode_raw_image, parse_location, plan_chunks, pose_matrix, recording_scene)
+from .recording import (Calibration, Frame, RecordingData, RecordingOptions, TfTree, chunk_refs, decode_raw_image,
+                        parse_location, plan_chunks, pose_matrix, recording_scene)
 
 TF_MARGIN_NS = 1_000_000_000  # transforms read this far beyond a chunk's time range (as for ROS bags)
 
@@ -197,10 +197,7 @@ class McapSource:
         for split, path in self.files():
             key = sanitise_key(path.stem)
             chunks = self._chunks(path)
-            if len(chunks) <= 1:
-                refs.append(SceneRef(key, split, str(path)))
-            else:
-                refs.extend(SceneRef(f"{key}-{i:05d}", split, chunk_location(str(path), c)) for i, c in enumerate(chunks))
+            refs.extend(chunk_refs(key, split, str(path), chunks))
         return refs
 
     def _messages(self, path: Path, topics: list[str], start=None, stop=None):

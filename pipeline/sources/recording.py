@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from .. import geometry as geo
 from ..windows import TrackScene, WindowOptions
-from .base import SceneError, SceneFiltered
+from .base import SceneError, SceneFiltered, SceneRef
 
 # The pose of a REP 105 optical frame in its REP 103 body frame: optical x = -body y, optical
 # y = -body z, optical z = body x (the usual camera_link -> camera_optical_frame static transform).
@@ -312,6 +312,8 @@ def _undistorter(cal: Calibration, hw, undistort: bool) -> _Undistorter | None:
         return None
     if cal.distortion_model not in DISTORTION_MODELS:
         raise SceneError(f"undistort=true: distortion model {cal.distortion_model!r} is not one of {DISTORTION_MODELS}")
+    if cal.distortion_model == "equidistant" and cal.d.size < 4:
+        raise SceneError(f"undistort=true: equidistant needs 4 coefficients, D is {cal.d.tolist()}")
     return _Undistorter(cal, hw)
 
 
@@ -362,9 +364,10 @@ def recording_scene(data: RecordingData, dataset: str, scene_id: str, split: str
     keep = np.flatnonzero(ok)
     if keep.size == 0:
         # A time chunk of a longer recording: its neighbours carry on, this one is reported filtered.
-        raise (SceneFiltered if chunked else SceneError)(f"none of {len(images)} images has a pose {world} -> {camera_frame} within "
-                         f"{opts.sync_tolerance_ms} ms without extrapolation ({drops['outside_tf_range']} outside the "
-                         f"transforms' time range, {drops['tf_gap']} in a gap)")
+        raise (SceneFiltered if chunked else SceneError)(
+            f"none of {len(images)} images has a pose {world} -> {camera_frame} within {opts.sync_tolerance_ms} ms "
+            f"without extrapolation ({drops['outside_tf_range']} outside the transforms' time range, "
+            f"{drops['tf_gap']} in a gap)")
     frames = [images[i] for i in keep]
 
     first = frames[0].decode()
@@ -378,6 +381,11 @@ def recording_scene(data: RecordingData, dataset: str, scene_id: str, split: str
     depth_index = None
     if data.depth is not None:
         check_monotonic([f.stamp for f in data.depth], f"depth ({data.topics.get('depth')})")
+        other = {f.frame_id for f in data.depth if f.frame_id and f.frame_id != camera_frame}
+        if other and not opts.camera_frame:  # depth of another camera would need its own K and pose
+            raise SceneError(f"depth on {data.topics.get('depth')} is in frame {sorted(other)[0]!r}, the images in "
+                             f"{camera_frame!r}: use the depth registered to the colour camera "
+                             "(e.g. aligned_depth_to_color) or dataset.topics.depth=none")
         depth_index = _nearest(np.asarray([f.stamp for f in data.depth], np.int64), stamps[keep], opts.tol_ns)
 
     def load_rgb(idx):
@@ -445,6 +453,13 @@ def plan_chunks(start_ns: int, end_ns: int, num_images: int, window: WindowOptio
 
 def chunk_location(path: str, chunk: tuple[int, int] | None) -> str:
     return path if chunk is None else f"{path}@{chunk[0]}-{chunk[1]}"
+
+
+def chunk_refs(key: str, split: str, path: str, chunks: list[tuple[int, int]]) -> list[SceneRef]:
+    """The job's scenes of one recording: itself, or one per time chunk (`<key>-00012`)."""
+    if len(chunks) <= 1:
+        return [SceneRef(key, split, path)]
+    return [SceneRef(f"{key}-{i:05d}", split, chunk_location(path, c)) for i, c in enumerate(chunks)]
 
 
 def parse_location(location: str) -> tuple[str, tuple[int, int] | None]:

@@ -26,8 +26,8 @@ from ..image_files import decode_image
 from ..shards import Sample
 from ..windows import WindowOptions, iter_window_samples
 from .base import SceneError, SceneRef, sanitise_key
-from .recording import (Calibration, Frame, RecordingData, RecordingOptions, TfTree, chunk_location,
-                        decode_raw_image, parse_location, plan_chunks, pose_matrix, recording_scene)
+from .recording import (Calibration, Frame, RecordingData, RecordingOptions, TfTree, chunk_refs, decode_raw_image,
+                        parse_location, plan_chunks, pose_matrix, recording_scene)
 
 IMAGE, COMPRESSED, INFO = "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo"
 TF = "tf2_msgs/msg/TFMessage"
@@ -252,10 +252,7 @@ class RosbagSource:
             except Exception:  # noqa: BLE001 - convert() reads it again and reports why, per recording
                 refs.append(SceneRef(key, split, str(path)))
                 continue
-            if len(chunks) == 1:
-                refs.append(SceneRef(key, split, str(path)))
-            else:
-                refs.extend(SceneRef(f"{key}-{i:05d}", split, chunk_location(str(path), c)) for i, c in enumerate(chunks))
+            refs.extend(chunk_refs(key, split, str(path), chunks))
         return refs
 
     def read(self, path: Path, chunk: tuple[int, int] | None) -> RecordingData:
@@ -282,12 +279,14 @@ class RosbagSource:
                 lo, hi = (None, None) if chunk is None else chunk
                 calibration = None
                 if topics.camera_info:
-                    first = _first(reader, conns[topics.camera_info], lo, hi) or _first(reader, conns[topics.camera_info])
+                    info = conns[topics.camera_info]
+                    first = _first(reader, info, lo, hi) or _first(reader, info)  # the chunk's, else the bag's first
                     if first is not None:
                         m = first[1]
                         calibration = Calibration.from_fields(
                             _field(m, "k", "K"), _field(m, "d", "D"), _field(m, "r", "R"), _field(m, "p", "P"),
-                            m.distortion_model, m.width, m.height, m.header.frame_id, f"CameraInfo on {topics.camera_info}")
+                            m.distortion_model, m.width, m.height, m.header.frame_id,
+                            f"CameraInfo on {topics.camera_info}")
                 dynamic = [t for t in topics.tf if t not in static_topics] + ([topics.pose] if topics.pose else [])
                 wanted = [topics.image] + ([topics.depth] if topics.depth else []) + dynamic
                 margin_lo = None if lo is None else lo - TF_MARGIN_NS
@@ -313,7 +312,8 @@ class RosbagSource:
             raise
         except Exception as exc:  # rosbags' reader / deserialiser errors, sqlite, struct errors of a cut file
             raise _unreadable(path, exc) from exc
-        camera = o.camera_frame or (images[0].frame_id if images else "") or (calibration.frame_id if calibration else "")
+        image_frame = images[0].frame_id if images else ""
+        camera = o.camera_frame or image_frame or (calibration.frame_id if calibration else "")
         for msgtype, msg in pose_msgs:
             pose = msg.pose.pose if msgtype != POSE_TYPES[0] else msg.pose
             child = ro.pose_frame or (msg.child_frame_id if msgtype == POSE_TYPES[2] else camera)
