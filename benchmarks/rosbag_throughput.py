@@ -7,7 +7,8 @@ JPEG at 30 Hz, CameraInfo, TF at 30 Hz through map -> odom -> base_link -> camer
 frame (/tf + /tf_static), no depth. Each conversion runs in a fresh subprocess (in-process job,
 num_workers=0, so the number is one core's) that reports frames/s and its peak RSS; the same is
 done for a bag of one window and for one `--windows` times longer, which shows whether memory
-follows the recording's length (it should not: one time chunk = one window is read at a time).
+follows the recording's length (it should not: one time chunk = one window is read at a time),
+also as the tracemalloc peak of Python-visible allocations (numpy's included).
 Then the long bag is read and decoded alone (no windows or shards: the reader's own cost), and
 converted with 2 Ray workers (chunks in parallel tasks, after a warm-up job that starts Ray and
 both workers; the RSS there is the driver's).
@@ -78,13 +79,18 @@ def child(args) -> None:
     if args.warmup:  # start Ray and its workers (and their imports) on another bag first
         run_job(config(Path(args.warmup), Path(args.out) / "warmup", args.workers, args.window, args.long_side), None)
         baseline_mb = _rss_mb()
+    if args.traced:  # Python-visible allocations (numpy registers its buffers with tracemalloc)
+        import tracemalloc
+
+        tracemalloc.start()
     start = time.perf_counter()
     result = run_job(cfg, None)
     seconds = time.perf_counter() - start
+    traced_mb = tracemalloc.get_traced_memory()[1] / 2**20 if args.traced else None
     frames = sum(s.get("samples", 0) for s in result.scenes) * args.window
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps({"frames": frames, "seconds": seconds, "failed": result.failed, "peak_rss_mb": rss_mb,
-                      "baseline_rss_mb": baseline_mb, "scenes": len(result.scenes)}))
+                      "baseline_rss_mb": baseline_mb, "scenes": len(result.scenes), "traced_peak_mb": traced_mb}))
 
 
 def _rss_mb() -> float:
@@ -94,10 +100,12 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-def run_child(bag: Path, out: Path, workers: int, args, reader_only: bool = False, warmup: Path | None = None) -> dict:
+def run_child(bag: Path, out: Path, workers: int, args, reader_only: bool = False, warmup: Path | None = None,
+              traced: bool = False) -> dict:
     cmd = [sys.executable, __file__, "--child", "--bag", str(bag), "--out", str(out), "--workers", str(workers),
            "--window", str(args.window), "--long-side", str(args.long_side)]
     cmd += (["--reader-only"] if reader_only else []) + (["--warmup", str(warmup)] if warmup else [])
+    cmd += ["--traced"] if traced else []
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     line = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout.strip().splitlines()[-1]
     return json.loads(line)
@@ -115,6 +123,7 @@ def main() -> None:
     p.add_argument("--workers", type=int, default=0)
     p.add_argument("--reader-only", action="store_true")
     p.add_argument("--warmup")
+    p.add_argument("--traced", action="store_true")
     args = p.parse_args()
     if args.child:
         return child(args)
@@ -135,6 +144,9 @@ def main() -> None:
         rows.append({"windows": args.windows, "frames_in_bag": args.windows * args.window, "workers": "1, reader only",
                      "bag_mb": rows[-1]["bag_mb"], **r})
         print(rows[-1], flush=True)
+        traced = {n: run_child(tmp / f"bag{n}", tmp / f"out_traced{n}", 0, args, traced=True)["traced_peak_mb"]
+                  for n in (1, args.windows)}
+        print("traced peak (MB):", traced, flush=True)
         warm = write(tmp / "warmup", 2 * args.window, args.storage)  # two chunks: both workers start
         r = run_child(tmp / f"bag{args.windows}", tmp / "out_ray", 2, args, warmup=warm)
         rows.append({"windows": args.windows, "frames_in_bag": args.windows * args.window, "workers": 2,
@@ -148,6 +160,8 @@ def main() -> None:
         print(f"| {r['windows']} window(s) | {r.get('bag_mb', float('nan')):.1f} | {r['frames']} | {r['workers']} | "
               f"{r['frames'] / r['seconds']:.1f} | {r['peak_rss_mb']:.0f} | {r['baseline_rss_mb']:.0f} | "
               f"{r['peak_rss_mb'] - r['baseline_rss_mb']:.0f} |")
+    print(f"\ntracemalloc peak of the conversion, 1 window: {traced[1]:.1f} MB, {args.windows} windows: "
+          f"{traced[args.windows]:.1f} MB")
 
 
 if __name__ == "__main__":

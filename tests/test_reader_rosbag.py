@@ -235,6 +235,21 @@ def test_truncated_bags_are_reported(tmp_path, kind):
         src.read_scene(ref)
 
 
+@pytest.mark.parametrize("kind", KINDS)
+def test_time_chunks_keep_every_frame_its_pose_and_depth(tmp_path, kind):
+    path = rb.write_bag(bag_path(tmp_path, "rgbd", kind), rb.BagSpec(frames=12), kind)
+    src = source(path, chunk_windows=1)
+    refs = src.list_scenes()
+    assert [r.scene_id for r in refs] == ["rgbd-00000", "rgbd-00001", "rgbd-00002"]
+    scenes = [src.read_scene(r) for r in refs]
+    stamps = np.concatenate([sc.frame_ids for sc in scenes])
+    np.testing.assert_array_equal(stamps, rb.T0 + np.arange(12) * rb.PERIOD)
+    np.testing.assert_allclose(np.concatenate([sc.cam2world for sc in scenes]), rb.camera_pose(stamps), atol=1e-9)
+    depth = np.concatenate([sc.load_depth(np.arange(sc.num_frames)) for sc in scenes])
+    np.testing.assert_allclose(depth, np.stack([rb.depth_map(i) for i in range(12)]), atol=1e-6)
+    assert all(sc.extra_meta["source"]["images_without_depth"] == 0 for sc in scenes)
+
+
 def test_long_bag_in_time_chunks_with_ray_and_resume(tmp_path, ray_local):
     """24 frames, windows of 4, one window per chunk: 6 scenes converted by parallel tasks; a rerun resumes."""
     path = rb.write_bag(tmp_path / "long", rb.BagSpec(frames=24, depth=None), "sqlite3")

@@ -33,10 +33,10 @@ from ..image_files import decode_image
 from ..shards import Sample
 from ..windows import WindowOptions, iter_window_samples
 from .base import SceneError, SceneRef, sanitise_key
-from .recording import (Calibration, Frame, RecordingData, RecordingOptions, TfTree, chunk_refs, decode_raw_image,
-                        parse_location, plan_chunks, pose_matrix, recording_scene)
+from .recording import (DEPTH_MARGIN_NS, TF_MARGIN_NS, Calibration, Frame, RecordingData, RecordingOptions,
+                        TfTree, chunk_refs, decode_raw_image, in_chunk, parse_location, plan_chunks, pose_matrix,
+                        recording_scene)
 
-TF_MARGIN_NS = 1_000_000_000  # transforms read this far beyond a chunk's time range (as for ROS bags)
 
 
 @dataclass
@@ -261,9 +261,11 @@ class McapSource:
             margin = (None if lo is None else lo - TF_MARGIN_NS, None if hi is None else hi + TF_MARGIN_NS)
             for topic, stamp, log_time, schema, msg in self._messages(path, wanted, *margin):
                 if topic == o.image_topic:
-                    if (lo is None or log_time >= lo) and (hi is None or log_time < hi):
+                    if in_chunk(log_time, chunk):
                         images.append(_frame(stamp, schema, msg, f"image {len(images)}"))
                 elif topic == o.depth_topic:
+                    if not in_chunk(log_time, chunk, DEPTH_MARGIN_NS + self.rec.tol_ns):
+                        continue
                     depth.append(_frame(stamp, schema, msg, f"depth {len(depth)}"))
                 else:
                     add_transforms(stamp, schema, msg, False)

@@ -39,6 +39,12 @@ from .base import SceneError, SceneFiltered, SceneRef
 BODY_FROM_OPTICAL = geo.se3(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]), np.zeros(3))
 
 DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "equidistant")
+# Transforms are read this far beyond a chunk's time range (by recording time), so that the samples
+# bracketing its first and last image stamps are there even when transforms arrive late.
+TF_MARGIN_NS = 1_000_000_000
+# Depth is kept this far (plus the sync tolerance) beyond a chunk: colour and depth arrive with
+# similar delays, and more would only hold depth images that no image of the chunk can match.
+DEPTH_MARGIN_NS = 250_000_000
 
 
 @dataclass
@@ -449,6 +455,10 @@ def plan_chunks(start_ns: int, end_ns: int, num_images: int, window: WindowOptio
     first = int(start_ns) - int(period // 2)
     starts = list(range(first, int(end_ns) + 1, length))
     return [(s, min(s + length, int(end_ns) + 1)) for s in starts]
+
+
+def in_chunk(t: int, chunk: tuple[int, int] | None, margin_ns: int = 0) -> bool:
+    return chunk is None or chunk[0] - margin_ns <= t < chunk[1] + margin_ns
 
 
 def chunk_location(path: str, chunk: tuple[int, int] | None) -> str:

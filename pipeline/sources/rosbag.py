@@ -26,17 +26,15 @@ from ..image_files import decode_image
 from ..shards import Sample
 from ..windows import WindowOptions, iter_window_samples
 from .base import SceneError, SceneRef, sanitise_key
-from .recording import (Calibration, Frame, RecordingData, RecordingOptions, TfTree, chunk_refs, decode_raw_image,
-                        parse_location, plan_chunks, pose_matrix, recording_scene)
+from .recording import (DEPTH_MARGIN_NS, TF_MARGIN_NS, Calibration, Frame, RecordingData, RecordingOptions,
+                        TfTree, chunk_refs, decode_raw_image, in_chunk, parse_location, plan_chunks, pose_matrix,
+                        recording_scene)
 
 IMAGE, COMPRESSED, INFO = "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo"
 TF = "tf2_msgs/msg/TFMessage"
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Odometry")
 DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
-# /tf samples are read this far beyond a chunk's time range (by bag time), so that the samples
-# bracketing its first and last image stamps are there even when transforms arrive late.
-TF_MARGIN_NS = 1_000_000_000
 
 
 @dataclass
@@ -296,11 +294,13 @@ class RosbagSource:
                                                     start=margin_lo, stop=margin_hi):
                     topic = conn.topic
                     if topic == topics.image:
-                        if (lo is None or t >= lo) and (hi is None or t < hi):
+                        if in_chunk(t, chunk):
                             msg = deser(raw, conn.msgtype)
                             images.append(Frame(_stamp(msg.header), msg.header.frame_id,
                                                 _decoder(msg, conn.msgtype, f"{topic} image {len(images)}")))
                     elif topic == topics.depth:
+                        if not in_chunk(t, chunk, DEPTH_MARGIN_NS + o.tol_ns):
+                            continue
                         msg = deser(raw, conn.msgtype)
                         depth.append(Frame(_stamp(msg.header), msg.header.frame_id,
                                            _decoder(msg, conn.msgtype, f"{topic} depth {len(depth)}")))
