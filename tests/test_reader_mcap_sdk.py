@@ -32,7 +32,7 @@ def _tf(t, parent, child, m):
                           rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))
 
 
-def write_sdk_mcap(path, frames=8, calibration=True, jpeg=False, tf_frames=None):
+def write_sdk_mcap(path, frames=8, calibration=True, jpeg=False, tf_frames=None, static_topic="/tf_static"):
     import cv2
     from foxglove.channels import (CameraCalibrationChannel, CompressedImageChannel, FrameTransformsChannel,
                                    RawImageChannel)
@@ -45,7 +45,7 @@ def write_sdk_mcap(path, frames=8, calibration=True, jpeg=False, tf_frames=None)
         image = CompressedImageChannel("/camera/image", context=ctx)
         cal = CameraCalibrationChannel("/camera/calibration", context=ctx)
         tf = FrameTransformsChannel("/tf", context=ctx)
-        static = FrameTransformsChannel("/tf_static", context=ctx)
+        static = tf if static_topic == "/tf" else FrameTransformsChannel(static_topic, context=ctx)
         depth = RawImageChannel("/camera/depth", context=ctx)
         static.log(FrameTransforms(transforms=[_tf(rb.T0, "map", "odom", rb.MAP_FROM_ODOM),
                                                _tf(rb.T0, "base_link", "camera_link", rb.BASE_FROM_CAMLINK),
@@ -103,6 +103,19 @@ def test_images_past_the_last_transform_are_dropped_and_counted(tmp_path):
     np.testing.assert_array_equal(scene.frame_ids, rb.T0 + np.arange(5) * rb.PERIOD)
     assert scene.extra_meta["source"]["dropped"] == {"outside_tf_range": 3, "tf_gap": 0}
     assert scene.extra_meta["report_details"]["images_without_pose"] == 3
+
+
+@pytest.mark.parametrize("chunk_windows", [None, 1])
+def test_fixed_transforms_sent_once_on_tf_hold(tmp_path, chunk_windows):
+    """Foxglove has no /tf_static convention: the mounts are sent once, on /tf, at the start."""
+    path = write_sdk_mcap(tmp_path / "once.mcap", frames=12, static_topic="/tf")
+    src = source(path, chunk_windows=chunk_windows)
+    refs = src.list_scenes()
+    assert len(refs) == (1 if chunk_windows is None else 3)
+    scenes = [src.read_scene(r) for r in refs]
+    stamps = np.concatenate([sc.frame_ids for sc in scenes])
+    np.testing.assert_array_equal(stamps, rb.T0 + np.arange(12) * rb.PERIOD)
+    np.testing.assert_allclose(np.concatenate([sc.cam2world for sc in scenes]), rb.camera_pose(stamps), atol=1e-9)
 
 
 def test_time_chunks_of_an_sdk_recording(tmp_path):

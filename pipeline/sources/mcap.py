@@ -11,7 +11,8 @@ base64):
   frame is the optical frame (x right, y down, z forward), i.e. OpenCV's, and K is taken as OpenCV
   pixel centres;
 - poses: `foxglove.FrameTransform(s)` on the pose topic (and `static_pose_topic`, default
-  /tf_static, whose transforms hold at all times): every parent -> child edge goes into one
+  /tf_static, whose transforms hold at all times, as does an edge sent only once in the whole file: a
+  fixed mount, Foxglove having no static-topic convention): every parent -> child edge goes into one
   transform tree, and the camera's pose is the chain world -> ... -> camera frame, resolved as for
   ROS bags (recording.py); or `foxglove.PoseInFrame` (the camera's pose in `frame_id`);
 - depth (optional): RawImage 16UC1/mono16 (times `depth_scale`, default millimetres) or 32FC1
@@ -144,6 +145,16 @@ def _quat(q: dict) -> list[float]:
     return [q.get(k, 0.0) for k in ("x", "y", "z", "w")]
 
 
+def _frame_transforms(stamp: int, schema: str, msg: dict):
+    """(parent, child, stamp, 4x4) of a FrameTransform(s) message (none for other schemas)."""
+    if not (schema.endswith("FrameTransforms") or schema.endswith("FrameTransform")):
+        return
+    for tf in msg.get("transforms", []) if schema.endswith("FrameTransforms") else [msg]:
+        parent, child = tf.get("parent_frame_id", ""), tf.get("child_frame_id", "")
+        yield parent, child, _stamp_ns(tf, stamp), pose_matrix(
+            _xyz(tf.get("translation", {})), _quat(tf.get("rotation", {})), f"FrameTransform {parent} -> {child}")
+
+
 def _frame(stamp: int, schema: str, msg: dict, what: str) -> Frame:
     return Frame(stamp, msg.get("frame_id", ""), lambda: decode_image_message(msg, schema, what))
 
@@ -197,8 +208,20 @@ class McapSource:
         for split, path in self.files():
             key = sanitise_key(path.stem)
             chunks = self._chunks(path)
-            refs.extend(chunk_refs(key, split, str(path), chunks))
+            held = self._held_transforms(path) if len(chunks) > 1 else None
+            refs.extend(chunk_refs(key, split, str(path), chunks, {"held_transforms": held} if held else None))
         return refs
+
+    def _held_transforms(self, path: Path) -> list | None:
+        """Edges sent once in the whole file (fixed mounts), for its time chunks: one pass over the pose topic."""
+        tree = TfTree()
+        try:
+            for _, stamp, _, schema, msg in self._messages(path, [self.mcap.pose_topic]):
+                for parent, child, t, matrix in _frame_transforms(stamp, schema, msg):
+                    tree.add(parent, child, t, matrix)
+        except Exception:  # noqa: BLE001 - read_scene reports an unreadable file
+            return None
+        return [[p, c, m.tolist()] for c, (p, m) in sorted(tree.single_sample_edges().items())]
 
     def _messages(self, path: Path, topics: list[str], start=None, stop=None):
         """(topic, stamp_ns, log time, schema name, plain dict) of the topics in log-time order."""
@@ -223,7 +246,7 @@ class McapSource:
                 yield channel.topic, _stamp_ns(msg, message.log_time), message.log_time, \
                     (schema.name if schema is not None else ""), msg
 
-    def read(self, path: Path, chunk: tuple[int, int] | None) -> RecordingData:
+    def read(self, path: Path, chunk: tuple[int, int] | None, held: list | None = None) -> RecordingData:
         from mcap.exceptions import McapError
 
         o = self.mcap
@@ -233,14 +256,16 @@ class McapSource:
         poses_in_frame = []
         calibration = None
 
+        held_children = set()
+        for parent, child, matrix in held or ():  # sent once in the file (found by list_scenes)
+            tree.add(parent, child, 0, np.asarray(matrix, np.float64), static=True)
+            held_children.add(child)
+
         def add_transforms(stamp, schema, msg, static):
-            if schema.endswith("FrameTransforms") or schema.endswith("FrameTransform"):
-                for tf in msg.get("transforms", []) if schema.endswith("FrameTransforms") else [msg]:
-                    parent, child = tf.get("parent_frame_id", ""), tf.get("child_frame_id", "")
-                    tree.add(parent, child, _stamp_ns(tf, stamp),
-                             pose_matrix(_xyz(tf.get("translation", {})), _quat(tf.get("rotation", {})),
-                                         f"FrameTransform {parent} -> {child}"), static)
-            elif schema.endswith("PoseInFrame"):
+            for parent, child, t, matrix in _frame_transforms(stamp, schema, msg):
+                if child not in held_children:
+                    tree.add(parent, child, t, matrix, static)
+            if schema.endswith("PoseInFrame"):
                 poses_in_frame.append((stamp, msg))
 
         try:
@@ -277,6 +302,8 @@ class McapSource:
             raise SceneError(f"{path.name}: undecodable message ({type(exc).__name__}: {exc})") from exc
         if calibration is None:
             raise SceneError(f"no CameraCalibration on {o.calibration_topic}: intrinsics are required")
+        if chunk is None:
+            tree.hold_single_samples()
         camera = self.rec.camera_frame or (images[0].frame_id if images else "") or calibration.frame_id
         for stamp, msg in poses_in_frame:  # the camera's pose in frame_id: an edge of the same tree
             p = msg.get("pose", {})
@@ -289,7 +316,7 @@ class McapSource:
 
     def read_scene(self, ref: SceneRef):
         path, chunk = parse_location(ref.location)
-        data = self.read(Path(path), chunk)
+        data = self.read(Path(path), chunk, ref.extra.get("held_transforms"))
         extra = {"file": Path(path).name, **({"time_range_ns": list(chunk)} if chunk else {})}
         return recording_scene(data, self.name, ref.scene_id, ref.split, self.rec, extra, chunked=chunk is not None)
 

@@ -120,6 +120,16 @@ class TfTree:
     def __len__(self) -> int:
         return len(self._edges)
 
+    def single_sample_edges(self) -> dict[str, tuple[str, np.ndarray]]:
+        """child -> (parent, transform) of the dynamic edges with exactly one sample."""
+        return {c: (e.parent, e.poses[0]) for c, e in self._edges.items() if len(e.stamps) == 1 and e.static is None}
+
+    def hold_single_samples(self) -> None:
+        """A transform sent once in a whole recording holds at all times (a fixed mount)."""
+        for child, (parent, matrix) in self.single_sample_edges().items():
+            self._edges[child] = _Edge(parent, static=matrix)
+            self._sorted.pop(child, None)
+
     def frames(self) -> set[str]:
         return set(self._edges) | {e.parent for e in self._edges.values()}
 
@@ -465,11 +475,12 @@ def chunk_location(path: str, chunk: tuple[int, int] | None) -> str:
     return path if chunk is None else f"{path}@{chunk[0]}-{chunk[1]}"
 
 
-def chunk_refs(key: str, split: str, path: str, chunks: list[tuple[int, int]]) -> list[SceneRef]:
+def chunk_refs(key: str, split: str, path: str, chunks: list[tuple[int, int]], extra: dict | None = None
+               ) -> list[SceneRef]:
     """The job's scenes of one recording: itself, or one per time chunk (`<key>-00012`)."""
     if len(chunks) <= 1:
         return [SceneRef(key, split, path)]
-    return [SceneRef(f"{key}-{i:05d}", split, chunk_location(path, c)) for i, c in enumerate(chunks)]
+    return [SceneRef(f"{key}-{i:05d}", split, chunk_location(path, c), dict(extra or {})) for i, c in enumerate(chunks)]
 
 
 def parse_location(location: str) -> tuple[str, tuple[int, int] | None]:
