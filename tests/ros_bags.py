@@ -64,6 +64,7 @@ class BagSpec:
     tf: bool = True
     tf_offset_ns: int = 5_000_000  # TF samples this far after each image stamp
     tf_skip: tuple = ()  # image indices whose surrounding TF samples are left out (a gap)
+    static_topic: str = "/tf_static"  # "/tf": the mounts sent once on /tf
     tf_times: tuple = ()  # explicit odom -> base_link sample stamps instead of the 30 Hz stream
     image_frame: str = "camera_color_optical_frame"
     depth_frame: str | None = None  # None: the image frame (depth registered to colour)
@@ -131,7 +132,7 @@ def _messages(spec: BagSpec, ts, ros1: bool):
         if spec.optical_in_tree:
             statics.append(("camera_link", "camera_color_optical_frame", BODY_FROM_OPTICAL))
         msg = T["tf2_msgs/msg/TFMessage"](transforms=[tf_stamped(T0, p, c, m) for p, c, m in statics])
-        out.append(("/tf_static", "tf2_msgs/msg/TFMessage", T0, msg))
+        out.append((spec.static_topic, "tf2_msgs/msg/TFMessage", T0, msg))
         for tt in spec.tf_times:
             out.append(("/tf", "tf2_msgs/msg/TFMessage", T0, T["tf2_msgs/msg/TFMessage"](
                 transforms=[tf_stamped(tt, "odom", "base_link", odom_from_base(tt)[0])])))

@@ -221,7 +221,7 @@ class McapSource:
                     tree.add(parent, child, t, matrix)
         except Exception:  # noqa: BLE001 - read_scene reports an unreadable file
             return None
-        return [[p, c, m.tolist()] for c, (p, m) in sorted(tree.single_sample_edges().items())]
+        return tree.single_sample_edges()
 
     def _messages(self, path: Path, topics: list[str], start=None, stop=None):
         """(topic, stamp_ns, log time, schema name, plain dict) of the topics in log-time order."""
@@ -252,19 +252,13 @@ class McapSource:
         o = self.mcap
         lo, hi = chunk if chunk else (None, None)
         images, depth = [], ([] if o.depth_topic else None)
-        tree = TfTree()
+        tree = TfTree(held)  # edges sent once in the file (found by list_scenes)
         poses_in_frame = []
         calibration = None
 
-        held_children = set()
-        for parent, child, matrix in held or ():  # sent once in the file (found by list_scenes)
-            tree.add(parent, child, 0, np.asarray(matrix, np.float64), static=True)
-            held_children.add(child)
-
         def add_transforms(stamp, schema, msg, static):
             for parent, child, t, matrix in _frame_transforms(stamp, schema, msg):
-                if child not in held_children:
-                    tree.add(parent, child, t, matrix, static)
+                tree.add(parent, child, t, matrix, static)
             if schema.endswith("PoseInFrame"):
                 poses_in_frame.append((stamp, msg))
 

@@ -8,8 +8,10 @@ transform it found in a `TfTree`. `recording_scene` then does the rest the same 
   (each child frame has one parent, as in ROS TF; transforms are the pose of the child in the parent);
   a dynamic edge is interpolated at the image stamp (lerp / slerp) between the two samples that bracket
   it, when the nearer of them lies within `sync_tolerance_ms` (so a gap of more than twice the
-  tolerance drops the frames in its middle); static edges hold at all times; a frame whose pose would
-  need extrapolation (outside an edge's time range) or lies in such a gap is dropped and counted;
+  tolerance drops the frames in its middle); static edges hold at all times, and so does an edge sent
+  only once in the whole recording (a fixed mount; readers find those before cutting time chunks); a
+  frame whose pose would need extrapolation (outside an edge's time range) or lies in such a gap is
+  dropped and counted;
 - the world frame is `world_frame` or, unset, the root of the camera's tree;
 - `camera_axes`: the image frame is an optical frame (x right, y down, z forward, REP 105: what
   sensor_msgs and Foxglove specify) or, `body`, a ROS body frame (x forward, y left, z up, REP 103),
@@ -97,13 +99,21 @@ class _Edge:
 class TfTree:
     """A TF buffer: per child frame its parent and either a static transform or timed samples."""
 
-    def __init__(self):
+    def __init__(self, held: list | None = None):
+        """`held`: [parent, child, 4x4] edges known to be sent once in the whole recording (see
+        `hold_single_samples`; a time chunk cannot tell), fixed: their samples are not added again."""
         self._edges: dict[str, _Edge] = {}
         self._sorted: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._held = set()
+        for parent, child, matrix in held or ():
+            self.add(parent, child, 0, np.asarray(matrix, np.float64), static=True)
+            self._held.add(child)
 
     def add(self, parent: str, child: str, stamp_ns: int, matrix: np.ndarray, static: bool = False) -> None:
         if not parent or not child or parent == child:
             raise SceneError(f"transform {parent!r} -> {child!r} has an empty or repeated frame id")
+        if child in self._held and not static:
+            return
         edge = self._edges.get(child)
         if edge is None:
             edge = self._edges[child] = _Edge(parent)
@@ -120,14 +130,15 @@ class TfTree:
     def __len__(self) -> int:
         return len(self._edges)
 
-    def single_sample_edges(self) -> dict[str, tuple[str, np.ndarray]]:
-        """child -> (parent, transform) of the dynamic edges with exactly one sample."""
-        return {c: (e.parent, e.poses[0]) for c, e in self._edges.items() if len(e.stamps) == 1 and e.static is None}
+    def single_sample_edges(self) -> list:
+        """[parent, child, 4x4 as lists] of the dynamic edges with exactly one sample."""
+        return [[e.parent, c, e.poses[0].tolist()] for c, e in sorted(self._edges.items())
+                if len(e.stamps) == 1 and e.static is None]
 
     def hold_single_samples(self) -> None:
         """A transform sent once in a whole recording holds at all times (a fixed mount)."""
-        for child, (parent, matrix) in self.single_sample_edges().items():
-            self._edges[child] = _Edge(parent, static=matrix)
+        for parent, child, matrix in self.single_sample_edges():
+            self._edges[child] = _Edge(parent, static=np.asarray(matrix, np.float64))
             self._sorted.pop(child, None)
 
     def frames(self) -> set[str]:

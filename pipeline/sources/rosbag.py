@@ -247,27 +247,26 @@ class RosbagSource:
                     start = topics.image_start if topics.image_start is not None else reader.start_time
                     chunks = plan_chunks(start, reader.end_time, topics.counts[topics.image], self.options,
                                          self.rec.chunk_windows)
+                    held = _held_transforms(reader, topics) if len(chunks) > 1 else None
             except Exception:  # noqa: BLE001 - convert() reads it again and reports why, per recording
                 refs.append(SceneRef(key, split, str(path)))
                 continue
-            refs.extend(chunk_refs(key, split, str(path), chunks))
+            refs.extend(chunk_refs(key, split, str(path), chunks, {"held_transforms": held} if held else None))
         return refs
 
-    def read(self, path: Path, chunk: tuple[int, int] | None) -> RecordingData:
+    def read(self, path: Path, chunk: tuple[int, int] | None, held: list | None = None) -> RecordingData:
         o, ro = self.rec, self.ros
         try:
             with _open(path) as reader:
                 topics = discover(reader, ro)
                 conns = {t: i.connections for t, i in reader.topics.items()}
-                tree = TfTree()
+                tree = TfTree(held)  # /tf edges sent once in the bag (found by list_scenes)
                 deser = reader.deserialize
                 pose_msgs = []
 
                 def add_tf(msg, static):
-                    for tf in msg.transforms:
-                        tree.add(tf.header.frame_id, tf.child_frame_id, _stamp(tf.header),
-                                 pose_matrix(_xyz(tf.transform.translation), _quat(tf.transform.rotation),
-                                             f"transform {tf.header.frame_id} -> {tf.child_frame_id}"), static)
+                    for parent, child, t, matrix in _transforms(msg):
+                        tree.add(parent, child, t, matrix, static)
 
                 static_topics = [t for t in topics.tf if t.endswith("_static")]
                 static_conns = [c for t in static_topics for c in conns[t]]
@@ -319,6 +318,8 @@ class RosbagSource:
             child = ro.pose_frame or (msg.child_frame_id if msgtype == POSE_TYPES[2] else camera)
             tree.add(msg.header.frame_id, child, _stamp(msg.header),
                      pose_matrix(_xyz(pose.position), _quat(pose.orientation), f"pose on {topics.pose}"))
+        if chunk is None:
+            tree.hold_single_samples()
         return RecordingData(name=path.name, images=images, calibration=calibration, tf=tree, depth=depth,
                              topics={"image": topics.image, "camera_info": topics.camera_info, "depth": topics.depth,
                                      "pose": topics.pose or topics.tf, "counts": topics.counts},
@@ -326,12 +327,33 @@ class RosbagSource:
 
     def read_scene(self, ref: SceneRef):
         path, chunk = parse_location(ref.location)
-        data = self.read(Path(path), chunk)
+        data = self.read(Path(path), chunk, ref.extra.get("held_transforms"))
         extra = {"time_range_ns": list(chunk)} if chunk else {}
         return recording_scene(data, self.name, ref.scene_id, ref.split, self.rec, extra, chunked=chunk is not None)
 
     def convert(self, ref: SceneRef) -> Iterator[Sample]:
         yield from iter_window_samples(self.read_scene(ref), self.options)
+
+
+def _transforms(msg):
+    """(parent, child, stamp, 4x4) of a tf2_msgs/TFMessage."""
+    for tf in msg.transforms:
+        parent, child = tf.header.frame_id, tf.child_frame_id
+        tr = tf.transform
+        yield parent, child, _stamp(tf.header), pose_matrix(_xyz(tr.translation), _quat(tr.rotation),
+                                                            f"transform {parent} -> {child}")
+
+
+def _held_transforms(reader, topics: Topics) -> list | None:
+    """/tf edges sent once in the whole bag (fixed mounts), for its time chunks: one pass over /tf."""
+    conns = [c for t in topics.tf if not t.endswith("_static") for c in reader.topics[t].connections]
+    if not conns:
+        return None
+    tree = TfTree()
+    for conn, _, raw in reader.messages(connections=conns):
+        for parent, child, t, matrix in _transforms(reader.deserialize(raw, conn.msgtype)):
+            tree.add(parent, child, t, matrix)
+    return tree.single_sample_edges()
 
 
 def _decoder(msg, msgtype: str, what: str):
