@@ -74,6 +74,18 @@ def test_poses_through_the_tf_tree_intrinsics_and_depth_units(tmp_path, kind):
     assert src["images_without_pose"] == 0 and src["images_without_depth"] == 0
 
 
+def test_a_folder_of_bags_with_split_folders(tmp_path):
+    rb.write_bag(tmp_path / "val" / "walk", rb.BagSpec(frames=3, depth=None), "mcap")
+    rb.write_bag(tmp_path / "train" / "drive.bag", rb.BagSpec(frames=3, depth=None), "ros1")
+    rb.write_bag(tmp_path / "train" / "arm", rb.BagSpec(frames=3, depth=None), "sqlite3")
+    rb.write_bag(tmp_path / "loose", rb.BagSpec(frames=3, depth=None), "mcap")
+    refs = source(tmp_path).list_scenes()
+    assert sorted((r.split, r.scene_id) for r in refs) == [("train", "arm"), ("train", "drive"), ("train", "loose"),
+                                                           ("val", "walk")]
+    assert [r.scene_id for r in RosbagSource(tmp_path, WindowOptions(), RecordingOptions(), RosbagOptions(),
+                                             splits=["val"]).list_scenes()] == ["walk"]
+
+
 def test_bare_mcap_file_and_world_frame_override(tmp_path):
     bag = rb.write_bag(tmp_path / "rec", rb.BagSpec(frames=6), "mcap")
     bare = tmp_path / "bare.mcap"
