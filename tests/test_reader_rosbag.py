@@ -75,6 +75,8 @@ def test_poses_through_the_tf_tree_intrinsics_and_depth_units(tmp_path, kind):
 
 
 def test_a_folder_of_bags_with_split_folders(tmp_path):
+    for split in ("train", "val"):
+        (tmp_path / split).mkdir()
     rb.write_bag(tmp_path / "val" / "walk", rb.BagSpec(frames=3, depth=None), "mcap")
     rb.write_bag(tmp_path / "train" / "drive.bag", rb.BagSpec(frames=3, depth=None), "ros1")
     rb.write_bag(tmp_path / "train" / "arm", rb.BagSpec(frames=3, depth=None), "sqlite3")
