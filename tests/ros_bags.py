@@ -64,6 +64,7 @@ class BagSpec:
     tf: bool = True
     tf_offset_ns: int = 5_000_000  # TF samples this far after each image stamp
     tf_skip: tuple = ()  # image indices whose surrounding TF samples are left out (a gap)
+    compressed_format: str | None = None  # CompressedImage.format written (None: the image kind)
     static_topic: str = "/tf_static"  # "/tf": the mounts sent once on /tf
     tf_times: tuple = ()  # explicit odom -> base_link sample stamps instead of the 30 Hz stream
     image_frame: str = "camera_color_optical_frame"
@@ -159,7 +160,7 @@ def _messages(spec: BagSpec, ts, ros1: bool):
             if spec.image in ("jpeg", "png"):
                 ok, buf = cv2.imencode("." + ("jpg" if spec.image == "jpeg" else "png"), rgb[..., ::-1])
                 out.append((topic, "sensor_msgs/msg/CompressedImage", log,
-                            compressed(t, spec.image_frame, spec.image, buf.tobytes())))
+                            compressed(t, spec.image_frame, spec.compressed_format or spec.image, buf.tobytes())))
             else:
                 img = {"rgb8": rgb, "bgr8": rgb[..., ::-1], "rgba8": np.dstack([rgb, np.full(spec.hw, 255, np.uint8)]),
                        "bgra8": np.dstack([rgb[..., ::-1], np.full(spec.hw, 255, np.uint8)]),

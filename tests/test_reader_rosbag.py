@@ -110,6 +110,16 @@ def test_image_encodings(tmp_path, encoding):
         assert np.abs(rgb - want[..., ::-1]).mean() > 20  # channel order pinned
 
 
+def test_unsupported_compressed_format_is_refused(tmp_path):
+    path = rb.write_bag(tmp_path / "rec", rb.BagSpec(frames=2, image="jpeg", compressed_format="h264", depth=None),
+                        "mcap")
+    with pytest.raises(SceneError, match="CompressedImage format 'h264' is not supported"):
+        scene_of(path)
+    spelling = "bgr8; jpeg compressed bgr8"  # image_transport's own
+    ok = rb.write_bag(tmp_path / "ok", rb.BagSpec(frames=2, image="jpeg", compressed_format=spelling, depth=None), "mcap")
+    assert scene_of(ok).load_rgb(np.arange(1)).shape == (1,) + rb.HW + (3,)
+
+
 @pytest.mark.parametrize("depth", ["32FC1", "compressedDepth"])
 def test_depth_encodings_in_metres(tmp_path, depth):
     path = rb.write_bag(tmp_path / "rec", rb.BagSpec(frames=3, depth=depth), "sqlite3")
