@@ -154,8 +154,9 @@ def run_group(cfg: dict, group: Group, out_dir: str) -> dict:
             encoded, report, counts = [], None, None
             for sample in source.convert(ref):
                 encoded.append(encode_sample(sample, cfg["shard"]["jpeg_quality"]))
-                report = report or sample.meta.get("report")  # a reader's per-scene counts
+                report = report or sample.meta.get("report")  # a reader's per-scene counts (frames dropped, ...)
                 counts = sample.meta.get("filter_counts", counts)  # the window filters' counts
+            sample = None  # the last window's arrays are not kept while the next scene converts
             if report:
                 entry["report"] = report
             if not encoded:

@@ -58,10 +58,20 @@ def _dynamic_replica(cfg):
 
 def _mcap(cfg):
     from .mcap import McapOptions, McapSource
+    from .recording import RecordingOptions
 
     ds = cfg["dataset"]
     return McapSource(ds["root"], _window_options(cfg, alignment={"mode": "pose"}), McapOptions.from_config(ds),
-                      splits=ds.get("splits"))
+                      splits=ds.get("splits"), recording=RecordingOptions.from_config(ds))
+
+
+def _rosbag(cfg):
+    from .recording import RecordingOptions
+    from .rosbag import RosbagOptions, RosbagSource
+
+    ds = cfg["dataset"]
+    return RosbagSource(ds["root"], _window_options(cfg, alignment={"mode": "pose"}), RecordingOptions.from_config(ds),
+                        RosbagOptions.from_config(ds), splits=ds.get("splits"))
 
 
 def _static_options(cfg, **defaults):
@@ -121,7 +131,7 @@ def _waymo(cfg):
 
 
 SOURCES = {"kubric": _kubric, "movi_f": _movi_f, "stereo4d": _stereo4d, "pointodyssey": _pointodyssey,
-           "dynamic_replica": _dynamic_replica, "mcap": _mcap,
+           "dynamic_replica": _dynamic_replica, "mcap": _mcap, "rosbag": _rosbag,
            "vkitti2": _vkitti2, "scannetpp": _scannetpp, "arkitscenes": _arkitscenes,
            "hypersim": _hypersim, "waymo": _waymo}
 
