@@ -309,6 +309,65 @@ def normalise_depth_scene(depth: np.ndarray, intrinsics: np.ndarray, cam2world: 
     return total / count
 
 
+# --------------------------------------------------------------------------- the sample world
+
+
+@dataclass
+class SampleWorld:
+    """A sample's (or a clip's) world: its first camera at the origin, scaled so that the mean
+    distance of its depth points to the origin is 1 (design.md)."""
+
+    cam2world: np.ndarray  # (S,4,4)
+    scale: float  # source units per sample unit (depth and translations were divided by it)
+    world_from_source: np.ndarray  # (4,4) similarity x -> anchor x / scale
+    instance_se3: np.ndarray | None = None  # (S,K+1,4,4) frame-0 -> frame-t motions, [:, 0] = I
+
+
+def sample_world(anchor: np.ndarray, cam2world: np.ndarray, measure_scale, motions: np.ndarray | None = None,
+                 camera_anchor: np.ndarray | None = None, exact_first: bool = False, camera_form: str = "divide",
+                 motion_form: str = "rigid", static_identity: bool = True) -> SampleWorld:
+    """Source cameras (S,4,4) and rigid motions (S,K+1,4,4), both in the source world, moved into
+    the sample world: the one place the pipeline and the loader re-anchor and normalise.
+
+    `anchor` (4,4 rigid) takes the source world to the first camera; the cameras become
+    `camera_anchor @ cam2world` (default `anchor`; Kubric keeps its metadata camera for them while
+    the motions follow the Procrustes world), camera 0 set to I exactly if `exact_first`.
+    `measure_scale(cam2world)` gives the scale in that world (the depth points' mean distance);
+    `world_from_source` is W = N A with N = scale_transform(scale). Motions become T' = W T W^-1.
+
+    The forms are equal in exact arithmetic and differ in float64 rounding, so each caller keeps the
+    one its outputs were always written with (shards and clips stay byte-identical, tested):
+    `camera_form` "divide" divides the translations in place, "similarity" is N C N^-1;
+    `motion_form` "rigid" is A T A^-1 with translations divided, "similarity" is W T np.linalg.inv(W).
+    `static_identity`: motion 0 (the static background) is set to I exactly.
+    """
+    rel = (anchor if camera_anchor is None else camera_anchor)[None] @ cam2world
+    if exact_first:
+        rel[0] = np.eye(4)  # exactly, not up to round-off
+    scale = measure_scale(rel)
+    norm = scale_transform(scale)
+    if camera_form == "divide":
+        rel[:, :3, 3] /= scale
+    else:
+        rel = norm @ rel @ np.linalg.inv(norm)
+    world_from_source = norm @ anchor
+    se3 = None
+    if motions is not None:
+        if motion_form == "rigid":
+            se3 = anchor @ motions @ invert_se3(anchor)
+            se3[..., :3, 3] /= scale
+        else:
+            se3 = world_from_source @ motions @ np.linalg.inv(world_from_source)
+        if static_identity:
+            se3[:, 0] = np.eye(4)
+    return SampleWorld(rel, scale, world_from_source, se3)
+
+
+def moving_instances(instance_se3: np.ndarray, tolerance: float = 1e-9) -> list[bool]:
+    """Per instance id 1..K of (S,K+1,4,4) motions: whether it moves in any frame."""
+    return [bool(np.abs(m - np.eye(4)).max() > tolerance) for m in np.moveaxis(instance_se3, 1, 0)[1:]]
+
+
 # --------------------------------------------------------------------------- first-frame alignment
 
 

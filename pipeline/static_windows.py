@@ -43,7 +43,7 @@ from . import geometry as geo
 from .image_files import ImageReadError, read_image
 from .shards import Sample
 from .sources.base import SceneError, SceneFiltered
-from .windows import TrackScene, WindowOptions, build_window_sample, plan_windows
+from .windows import TrackScene, WindowOptions, build_window_sample, check_cameras, plan_windows
 
 
 @dataclass
@@ -262,25 +262,33 @@ class RigidMotion:
     instances: list[dict]  # per id 1..K: whatever the reader knows (track id, held frames, ...)
 
 
+def _checked_motion(rigid: Callable[[np.ndarray], RigidMotion | None], frames: np.ndarray
+                    ) -> tuple[RigidMotion | None, SceneError | None]:
+    """The window's rigid motion, checked against the window; a SceneError is returned, not raised,
+    so that the window's own checks (multi-view) still report first, as they always did."""
+    try:
+        motion = rigid(frames)
+        if motion is not None:
+            s, k1 = len(frames), motion.motions.shape[1]
+            if motion.motions.shape != (s, k1, 4, 4) or motion.instance_map.max(initial=0) >= k1:
+                raise SceneError(f"rigid motion has shape {motion.motions.shape} for {s} frames and ids up to "
+                                 f"{motion.instance_map.max(initial=0)}")
+        return motion, None
+    except SceneError as exc:
+        return None, exc
+
+
 def attach_rigid_motion(sample: Sample, motion: RigidMotion, opts: ConsistencyOptions) -> None:
-    """Turn a motion-"none" window sample into a dense_rigid one (in place)."""
-    s = sample.rgb.shape[0]
-    k1 = motion.motions.shape[1]
-    if motion.motions.shape != (s, k1, 4, 4) or motion.instance_map.max(initial=0) >= k1:
-        raise SceneError(f"rigid motion has shape {motion.motions.shape} for {s} frames and ids up to "
-                         f"{motion.instance_map.max(initial=0)}")
-    world_from_source = np.asarray(sample.meta["world_from_source"], np.float64)  # similarity incl. scale
-    source_from_world = np.linalg.inv(world_from_source)
-    se3 = world_from_source[None, None] @ motion.motions.astype(np.float64) @ source_from_world[None, None]
-    se3[:, 0] = np.eye(4)
+    """Turn a window sample built with the motions (`build_window_sample(motions=...)`, which moved
+    them into the sample world) into a dense_rigid one (in place): the instance map, the meta and
+    the check."""
     pm = sample.meta["pixel_map"]
     pixel_map = geo.PixelMap(pm["sx"], pm["sy"], pm["ox"], pm["oy"])
     ids = geo.resize_nearest(motion.instance_map, pixel_map, sample.rgb.shape[1:3])
     sample.instance_map = ids.astype(np.int64)
-    sample.instance_se3 = se3
     sample.meta["motion"] = "dense_rigid"
-    sample.meta["instances"] = [dict(info, id=i + 1, moving=bool(np.abs(se3[:, i + 1] - np.eye(4)).max() > 1e-9))
-                                for i, info in enumerate(motion.instances)]
+    sample.meta["instances"] = [dict(info, id=i + 1, moving=moving) for i, (info, moving)
+                                in enumerate(zip(motion.instances, geo.moving_instances(sample.instance_se3)))]
     sample.meta["rigid_check"] = check_rigid(sample, opts)
 
 
@@ -320,11 +328,7 @@ def iter_static_samples(scene: TrackScene, opts: StaticOptions,
     the source world's gravity direction, where the dataset defines one (the gravity guard)."""
     if scene.load_tracks is not None:
         raise ValueError("iter_static_samples is for scenes without tracks; use windows.iter_window_samples")
-    if scene.intrinsics.shape != (scene.num_frames, 3, 3) or scene.cam2world.shape != (scene.num_frames, 4, 4):
-        raise SceneError(f"cameras are {scene.intrinsics.shape} / {scene.cam2world.shape} for {scene.num_frames} frames")
-    for name, arr in (("intrinsics", scene.intrinsics), ("camera poses", scene.cam2world)):
-        if not np.isfinite(arr).all():
-            raise SceneError(f"{name} have {int((~np.isfinite(arr)).sum())} non-finite values")
+    check_cameras(scene)
     plan = plan_strided_windows(scene.num_frames, opts, f"{scene.dataset}/{scene.split}/{scene.scene_id}")
     if not plan:
         raise SceneFiltered(f"{scene.num_frames} frames give no window of at least "
@@ -338,14 +342,15 @@ def iter_static_samples(scene: TrackScene, opts: StaticOptions,
             scene_check["gravity"] = check_gravity(scene.cam2world, world_down, opts.consistency.max_gravity_angle_deg)
         scene_check["pairs"] = check_scene_pairs(scene, opts.consistency)
     for i, (frames, stride) in enumerate(plan):
+        motion, motion_error = _checked_motion(rigid, frames) if rigid is not None else (None, None)
         sample = build_window_sample(scene, frames, dataclasses.replace(opts.window, frame_stride=stride),
-                                     None, None, i)
+                                     None, None, i, motions=None if motion is None else motion.motions.astype(np.float64))
         if opts.consistency.enabled:
             sample.meta["multiview_check"] = {**check_multiview(sample, opts.consistency), "scene": scene_check}
-        if rigid is not None:
-            motion = rigid(frames)
-            if motion is not None:
-                attach_rigid_motion(sample, motion, opts.rigid)
+        if motion_error is not None:
+            raise motion_error
+        if motion is not None:
+            attach_rigid_motion(sample, motion, opts.rigid)
         sample.meta["scene_windows"] = summary
         yield sample
 

@@ -311,46 +311,26 @@ def _first_frame_fit(tw_xyz0: np.ndarray, uv0: np.ndarray, depth0: np.ndarray, k
     return fit.world_to_camera, info
 
 
-def build_window_sample(scene: TrackScene, frames: np.ndarray, opts: WindowOptions,
-                        tracks: TrackWindow | None, selection: _Selection | None, window_index: int) -> Sample:
-    src_hw = scene.source_hw
-    k_src = scene.intrinsics[frames].astype(np.float64)
-    c2w_src = scene.cam2world[frames].astype(np.float64)
-    depth_src = scene.load_depth(frames) if scene.load_depth is not None else None
-    if depth_src is not None and depth_src.shape != (len(frames),) + tuple(src_hw):
-        raise SceneError(f"depth frames are {depth_src.shape[1:]}, images are {tuple(src_hw)}")
-    rgb_src = scene.load_rgb(frames)
-    if rgb_src.shape != (len(frames),) + tuple(src_hw) + (3,):
-        raise SceneError(f"RGB frames are {rgb_src.shape[1:3]}, the scene says {tuple(src_hw)}")
-
-    # Tracks kept by the selection (and the optional cap), still in the source world.
-    idx = _evenly(selection.keep, opts.max_tracks) if selection is not None else np.zeros(0, np.int64)
+def _window_anchor(tracks: TrackWindow | None, idx: np.ndarray, depth_src: np.ndarray | None, k_src: np.ndarray,
+                   c2w_src: np.ndarray, opts: AlignmentOptions) -> tuple[np.ndarray, dict]:
+    """world -> first camera: the stored camera, or (`mode: fit`) the tracks fitted onto the depth."""
     world_to_cam0 = geo.invert_se3(c2w_src[0])
     alignment: dict = {"method": "stored_camera"}
-    if tracks is not None and depth_src is not None and opts.alignment.mode != "pose" and idx.size:
+    if tracks is not None and depth_src is not None and opts.mode != "pose" and idx.size:
         uv0, _ = geo.world_to_pixels(tracks.xyz[0, idx], c2w_src[0], k_src[0])
         fitted, alignment = _first_frame_fit(tracks.xyz[0, idx].astype(np.float64), uv0, depth_src[0], k_src[0],
-                                             c2w_src[0], opts.alignment)
-        if fitted is not None and opts.alignment.mode == "fit":
+                                             c2w_src[0], opts)
+        if fitted is not None and opts.mode == "fit":
             world_to_cam0 = fitted
             alignment["method"] = "procrustes"
-    cam2world = world_to_cam0[None] @ c2w_src
-    cam2world[0] = np.eye(4)  # exactly, not up to round-off
+    return world_to_cam0, alignment
 
-    dst_hw = geo.target_size(*src_hw, opts.long_side, opts.multiple)
-    pixel_map = geo.resize_map(src_hw, dst_hw)
-    intrinsics = np.stack([pixel_map.apply_to_intrinsics(k) for k in k_src])
-    rgb = np.stack([geo.resize_rgb(f, dst_hw) for f in rgb_src])
 
-    sample_tracks: dict[str, np.ndarray] = {}
-    if tracks is not None:
-        xyz = geo.apply_se3(world_to_cam0, tracks.xyz[:, idx].astype(np.float64))
-        valid = tracks.valid[:, idx] & np.isfinite(xyz).all(-1)
-        vis = tracks.vis[:, idx] & valid
-        xyz = np.where(valid[..., None], xyz, 0.0)  # invalid positions are 0, never NaN
-        uv, _ = geo.project(xyz[0], intrinsics[0])
-        sample_tracks = {"track_uv": uv, "track_xyz": xyz, "track_valid": valid, "track_vis": vis}
-
+def _window_depth(depth_src: np.ndarray | None, tracks: TrackWindow | None, world_to_cam0: np.ndarray,
+                  intrinsics: np.ndarray, cam2world: np.ndarray, pixel_map: geo.PixelMap,
+                  dst_hw: tuple[int, int]) -> tuple[np.ndarray, str, str, float]:
+    """(depth at the sample size in source units, depth kind, scale source, scale) in the
+    re-anchored world: dense depth, else the splatted track points, else none (scale 1)."""
     if depth_src is not None:
         depth = geo.resize_nearest(depth_src, pixel_map, dst_hw, row_axis=1).astype(np.float64)
         depth_kind, scale_source = "dense", "depth"
@@ -363,36 +343,94 @@ def build_window_sample(scene: TrackScene, frames: np.ndarray, opts: WindowOptio
         depth_kind, scale_source = "sparse", "track_points"
         scale = geo.mean_point_distance(all_xyz, all_valid) if all_valid.any() else None
     else:
-        depth = np.zeros((len(frames),) + dst_hw)
+        depth = np.zeros((cam2world.shape[0],) + dst_hw)
         depth_kind, scale_source = "none", "none"
         scale = None
     if scale is None or not np.isfinite(scale) or scale <= 0:
         scale, scale_source = 1.0, "none"  # no 3D points at all: metric units are kept
-    depth = depth / scale
-    cam2world[:, :3, 3] /= scale
-    if sample_tracks:
-        sample_tracks["track_xyz"] = sample_tracks["track_xyz"] / scale
-    world_from_source = geo.scale_transform(scale) @ world_to_cam0
+    return depth, depth_kind, scale_source, float(scale)
 
-    start = int(frames[0])
-    meta = {
-        "dataset": scene.dataset, "scene_id": scene.scene_id, "split": scene.split,
-        "frame_indices": [int(f) for f in frames], "source_hw": [int(src_hw[0]), int(src_hw[1])],
-        "scale_factor": float(scale), "scale_source": scale_source,
-        "world_from_source": world_from_source.tolist(),
-        "motion": "sparse_tracks" if tracks is not None else "none",
-        "pixel_map": pixel_map.as_dict(), "depth_kind": depth_kind, "alignment": alignment,
-        "window": {"index": window_index, "start": start, "length": int(len(frames)),
-                   "frame_stride": opts.frame_stride, "window_stride": opts.window_stride},
-    }
+
+def _window_tracks(tracks: TrackWindow, idx: np.ndarray, world_to_cam0: np.ndarray, k0: np.ndarray,
+                   scale: float) -> dict[str, np.ndarray]:
+    """The kept tracks in the sample world (invalid positions 0, never NaN)."""
+    xyz = geo.apply_se3(world_to_cam0, tracks.xyz[:, idx].astype(np.float64))
+    valid = tracks.valid[:, idx] & np.isfinite(xyz).all(-1)
+    vis = tracks.vis[:, idx] & valid
+    xyz = np.where(valid[..., None], xyz, 0.0)
+    uv, _ = geo.project(xyz[0], k0)
+    return {"track_uv": uv, "track_xyz": xyz / scale, "track_valid": valid, "track_vis": vis}
+
+
+def build_window_sample(scene: TrackScene, frames: np.ndarray, opts: WindowOptions,
+                        tracks: TrackWindow | None, selection: _Selection | None, window_index: int,
+                        motions: np.ndarray | None = None) -> Sample:
+    """One window's sample. `motions`: (S,K+1,4,4) rigid motions in the source world, returned in
+    the sample world as `instance_se3` (static_windows.attach_rigid_motion completes them)."""
+    src_hw = scene.source_hw
+    k_src = scene.intrinsics[frames].astype(np.float64)
+    c2w_src = scene.cam2world[frames].astype(np.float64)
+    depth_src = scene.load_depth(frames) if scene.load_depth is not None else None
+    if depth_src is not None and depth_src.shape != (len(frames),) + tuple(src_hw):
+        raise SceneError(f"depth frames are {depth_src.shape[1:]}, images are {tuple(src_hw)}")
+    rgb_src = scene.load_rgb(frames)
+    if rgb_src.shape != (len(frames),) + tuple(src_hw) + (3,):
+        raise SceneError(f"RGB frames are {rgb_src.shape[1:3]}, the scene says {tuple(src_hw)}")
+
+    # Tracks kept by the selection (and the optional cap), still in the source world.
+    idx = _evenly(selection.keep, opts.max_tracks) if selection is not None else np.zeros(0, np.int64)
+    world_to_cam0, alignment = _window_anchor(tracks, idx, depth_src, k_src, c2w_src, opts.alignment)
+    dst_hw = geo.target_size(*src_hw, opts.long_side, opts.multiple)
+    pixel_map = geo.resize_map(src_hw, dst_hw)
+    intrinsics = np.stack([pixel_map.apply_to_intrinsics(k) for k in k_src])
+    rgb = np.stack([geo.resize_rgb(f, dst_hw) for f in rgb_src])
+
+    measured = {}  # the depth the scale is measured on, in source units
+
+    def measure(cam2world):
+        measured["depth"], measured["kind"], measured["source"], scale = _window_depth(
+            depth_src, tracks, world_to_cam0, intrinsics, cam2world, pixel_map, dst_hw)
+        return scale
+
+    world = geo.sample_world(world_to_cam0, c2w_src, measure, motions, exact_first=True, motion_form="similarity")
+    depth = measured["depth"] / world.scale
+    sample_tracks = _window_tracks(tracks, idx, world_to_cam0, intrinsics[0], world.scale) if tracks is not None else {}
+    meta = _window_meta(scene, frames, opts, window_index, world, measured["source"], measured["kind"],
+                        pixel_map, alignment, tracks is not None)
     if selection is not None:
         meta["track_counts"] = dict(selection.counts, stored=int(idx.size))
     if scene.frame_ids is not None:
         meta["source_frame_ids"] = [scene.frame_ids[int(f)] for f in frames]
     meta.update(scene.extra_meta)
-    key = sanitise_key(f"{scene.dataset}_{scene.split}_{scene.scene_id}_{start:03d}")
+    key = sanitise_key(f"{scene.dataset}_{scene.split}_{scene.scene_id}_{int(frames[0]):03d}")
     return Sample(key=key, meta=meta, rgb=rgb, depth=depth.astype(np.float32), intrinsics=intrinsics,
-                  cam2world=cam2world, tracks=sample_tracks)
+                  cam2world=world.cam2world, tracks=sample_tracks, instance_se3=world.instance_se3)
+
+
+def _window_meta(scene: TrackScene, frames: np.ndarray, opts: WindowOptions, window_index: int,
+                 world: geo.SampleWorld, scale_source: str, depth_kind: str, pixel_map: geo.PixelMap,
+                 alignment: dict, tracked: bool) -> dict:
+    src_hw = scene.source_hw
+    start = int(frames[0])
+    return {
+        "dataset": scene.dataset, "scene_id": scene.scene_id, "split": scene.split,
+        "frame_indices": [int(f) for f in frames], "source_hw": [int(src_hw[0]), int(src_hw[1])],
+        "scale_factor": float(world.scale), "scale_source": scale_source,
+        "world_from_source": world.world_from_source.tolist(),
+        "motion": "sparse_tracks" if tracked else "none",
+        "pixel_map": pixel_map.as_dict(), "depth_kind": depth_kind, "alignment": alignment,
+        "window": {"index": window_index, "start": start, "length": int(len(frames)),
+                   "frame_stride": opts.frame_stride, "window_stride": opts.window_stride},
+    }
+
+
+def check_cameras(scene: TrackScene) -> None:
+    """SceneError unless the scene has one finite 3x3 intrinsics and 4x4 pose per frame."""
+    if scene.intrinsics.shape != (scene.num_frames, 3, 3) or scene.cam2world.shape != (scene.num_frames, 4, 4):
+        raise SceneError(f"cameras are {scene.intrinsics.shape} / {scene.cam2world.shape} for {scene.num_frames} frames")
+    for name, arr in (("intrinsics", scene.intrinsics), ("camera poses", scene.cam2world)):
+        if not np.isfinite(arr).all():
+            raise SceneError(f"{name} have {int((~np.isfinite(arr)).sum())} non-finite values")
 
 
 def iter_window_samples(scene: TrackScene, opts: WindowOptions) -> Iterator[Sample]:
@@ -400,11 +438,7 @@ def iter_window_samples(scene: TrackScene, opts: WindowOptions) -> Iterator[Samp
 
     The filters need only the tracks, so they run for every window before any image is decoded;
     that is also how each written sample knows how many windows of its scene were filtered."""
-    if scene.intrinsics.shape != (scene.num_frames, 3, 3) or scene.cam2world.shape != (scene.num_frames, 4, 4):
-        raise SceneError(f"cameras are {scene.intrinsics.shape} / {scene.cam2world.shape} for {scene.num_frames} frames")
-    for name, arr in (("intrinsics", scene.intrinsics), ("camera poses", scene.cam2world)):
-        if not np.isfinite(arr).all():
-            raise SceneError(f"{name} have {int((~np.isfinite(arr)).sum())} non-finite values")
+    check_cameras(scene)
     windows = plan_windows(scene.num_frames, opts)
     if not windows:
         raise SceneFiltered(f"{scene.num_frames} frames at frame stride {opts.frame_stride} give fewer than "

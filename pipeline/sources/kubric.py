@@ -226,16 +226,12 @@ def convert_kubric_scene(scene: KubricScene, opts: KubricOptions, dataset: str =
         alignment_info = {"method": "metadata_camera", "num_points": int(len(world_pts)),
                           "reason": f"fewer than {opts.min_alignment_points} object pixels at frame 0"}
 
-    # Instance motion frame 0 -> t, in the source world, checked against the boxes, then moved
-    # into the first-camera world by conjugation.
+    # Instance motion frame 0 -> t, in the source world, checked against the boxes.
     motions = [np.tile(np.eye(4), (s, 1, 1))]
     for k, inst in enumerate(scene.instances):
         poses = _instance_poses(inst)
-        motion = poses @ geo.invert_se3(poses[0])[None]
-        _check_instance_motion(k, inst, motion, opts.max_bbox_error)
-        motions.append(world_to_cam0 @ motion @ geo.invert_se3(world_to_cam0))
-    instance_se3 = np.stack(motions, axis=1)  # (S,K+1,4,4)
-    cam2world = geo.invert_se3(c2w_src[0])[None] @ c2w_src  # relative cameras, cam2world[0] = I exactly
+        motions.append(poses @ geo.invert_se3(poses[0])[None])
+        _check_instance_motion(k, inst, motions[-1], opts.max_bbox_error)
 
     # Resize to the sample resolution: RGB area/cubic, depth and ids nearest.
     dst_hw = geo.target_size(src_h, src_w, opts.long_side, opts.multiple)
@@ -246,18 +242,17 @@ def convert_kubric_scene(scene: KubricScene, opts: KubricOptions, dataset: str =
     instance_map = geo.resize_nearest(scene.segmentation[0], pixel_map, dst_hw)
     intrinsics = np.repeat(k_dst[None], s, axis=0)
 
-    # Scale: mean distance of all valid depth points of the window to the origin becomes 1.
-    scale = geo.normalise_depth_scene(depth, intrinsics, cam2world)
+    # The sample world: cameras relative to the first metadata camera, motions conjugated into the
+    # fitted first-camera world, the mean distance of the depth points to the origin 1.
+    world = geo.sample_world(world_to_cam0, c2w_src, lambda c2w: geo.normalise_depth_scene(depth, intrinsics, c2w),
+                             np.stack(motions, axis=1), camera_anchor=geo.invert_se3(c2w_src[0]))
+    scale = world.scale
     depth = depth / scale
-    cam2world[:, :3, 3] /= scale
-    instance_se3[..., :3, 3] /= scale
-    world_from_source = geo.scale_transform(scale) @ world_to_cam0
-
-    moving = [bool(np.abs(m - np.eye(4)).max() > 1e-9) for m in np.moveaxis(instance_se3, 1, 0)[1:]]
+    moving = geo.moving_instances(world.instance_se3)
     meta = {
         "dataset": dataset, "scene_id": scene.scene_id, "split": scene.split,
         "frame_indices": list(range(s)), "source_hw": [src_h, src_w],
-        "scale_factor": scale, "world_from_source": world_from_source.tolist(),
+        "scale_factor": scale, "world_from_source": world.world_from_source.tolist(),
         "motion": "dense_rigid", "pixel_map": pixel_map.as_dict(), "alignment": alignment_info,
         "instances": [{"id": k + 1, "asset_id": inst.asset_id, "is_dynamic": inst.is_dynamic, "moving": mv}
                       for k, (inst, mv) in enumerate(zip(scene.instances, moving))],
@@ -265,7 +260,7 @@ def convert_kubric_scene(scene: KubricScene, opts: KubricOptions, dataset: str =
     }
     key = sanitise_key(f"{dataset}_{scene.split}_{scene.scene_id}_000")
     return Sample(key=key, meta=meta, rgb=rgb, depth=depth.astype(np.float32), intrinsics=intrinsics,
-                  cam2world=cam2world, instance_map=instance_map, instance_se3=instance_se3)
+                  cam2world=world.cam2world, instance_map=instance_map, instance_se3=world.instance_se3)
 
 
 # --------------------------------------------------------------------------- the source
