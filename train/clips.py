@@ -199,30 +199,31 @@ def _finish_clip(sample, idx, at_window_start, pm, rgb, depth, depth_out, spec, 
     f0 = int(idx[0])
     intrinsics = np.stack([pm.apply_to_intrinsics(k.astype(np.float64)) for k in sample["intrinsics"][idx]])
 
-    # Re-anchor: the clip's world is its first camera.
+    # The clip's world: its first camera at the origin, its depth points at mean distance 1.
+    def measure(cam2world):
+        try:
+            return geometry.normalise_depth_scene(depth, intrinsics, cam2world)
+        except ValueError as exc:
+            raise ClipError(str(exc)) from exc
+
     anchor = geometry.invert_se3(sample["cam2world"][f0].astype(np.float64))
-    cam2world = anchor @ sample["cam2world"][idx].astype(np.float64)
-    try:
-        scale = geometry.normalise_depth_scene(depth, intrinsics, cam2world)
-    except ValueError as exc:
-        raise ClipError(str(exc)) from exc
-    norm = geometry.scale_transform(scale)
-    cam2world = norm @ cam2world @ np.linalg.inv(norm)  # translations / scale
+    rigid = motion == "dense_rigid"
+    world = geometry.sample_world(anchor, sample["cam2world"][idx].astype(np.float64), measure,
+                                  sample["instance_se3"][idx].astype(np.float64) if rigid else None,
+                                  camera_form="similarity", motion_form="similarity", static_identity=False)
+    scale = world.scale
     if depth_out is None:
         depth = (depth / scale).astype(np.float32)
     else:  # the same float32 division, written in place (depth_out may be `depth` itself)
         depth = np.divide(depth, scale, out=depth_out)
 
     out = {"images": rgb, "depth": depth, "intrinsics": intrinsics.astype(np.float32),
-           "cam2world": cam2world.astype(np.float32), "motion": MOTION_IDS[motion],
+           "cam2world": world.cam2world.astype(np.float32), "motion": MOTION_IDS[motion],
            "scale": float(meta.get("scale_factor", 1.0)) * scale,
            "jitter": jitter_params(cfg.get("jitter", {}), rng, augment)}
-    if motion == "dense_rigid":
-        # Conjugate into the clip world and scale: T' = N A T A^-1 N^-1 (A = I for f0 = 0).
-        conj = norm @ anchor
-        se3 = conj @ sample["instance_se3"][idx].astype(np.float64) @ np.linalg.inv(conj)
+    if rigid:
         out["instance_map"] = geometry.resize_nearest(sample["instance_map"], pm, (spec.height, spec.width))
-        out["instance_se3"] = se3.astype(np.float32)
+        out["instance_se3"] = world.instance_se3.astype(np.float32)
     if motion == "sparse_tracks":
         cap = cfg.get("max_tracks", 1024)
         out.update(_tracks(sample, idx, at_window_start, pm, anchor, scale, spec, rng, None if cap is None else int(cap)))
