@@ -9,7 +9,8 @@ from pipeline import geometry as geo
 from pipeline import shards
 from pipeline.job import run_job
 from pipeline.sources.arkitscenes import ARKitScenesSource, sky_from_poses
-from pipeline.static_windows import StaticOptions, reprojection_agreement, rotate_image, rotate_upright
+from pipeline.sources.conversions import rotate_image, rotate_upright
+from pipeline.static_windows import StaticOptions, reprojection_agreement
 
 from . import fake_datasets as fd
 from .conftest import job_config

@@ -8,7 +8,8 @@ import pytest
 from pipeline import geometry as geo
 from pipeline import shards
 from pipeline.job import run_job
-from pipeline.static_windows import millimetre_png, reprojection_agreement
+from pipeline.sources.conversions import millimetre_png
+from pipeline.static_windows import reprojection_agreement
 
 from . import fake_datasets as fd
 from .conftest import job_config

@@ -35,7 +35,7 @@ derived from the cameras: the trajectory's world is z-up, gravity (0, 0, -1) see
 camera points along +y (Up: as is), +x (Left: 90 deg clockwise), -y (Down: 180) or -x (Right: 90
 deg counter-clockwise); the metadata's value is recorded next to it (`sky_direction_metadata`,
 `sky_disagrees`). `sky_from: metadata` uses the csv (with `default_sky` for videos it lacks).
-Intrinsics and poses are turned with the pixels (`static_windows.rotate_upright`).
+Intrinsics and poses are turned with the pixels (`conversions.rotate_upright`).
 """
 from __future__ import annotations
 
@@ -49,11 +49,10 @@ from scipy.spatial.transform import Rotation
 
 from .. import geometry as geo
 from ..shards import Sample
-from ..static_windows import (StaticOptions, first_image_hw, image_loaders, iter_static_samples,
-                              read_scene_metadata,
-                              millimetre_png, rotate_upright)
+from ..static_windows import StaticOptions, iter_static_samples
 from ..windows import TrackScene
 from .base import SceneError, SceneRef, sanitise_key
+from .conversions import first_image_hw, image_loaders, millimetre_png, read_scene_metadata, rotate_upright
 
 SPLITS = {"Training": "train", "Validation": "validation", "Test": "test"}
 SKY_TURNS_CW = {"Up": 0, "Left": 1, "Down": 2, "Right": 3}

@@ -21,10 +21,11 @@ import numpy as np
 
 from .. import geometry as geo
 from ..shards import Sample
-from ..static_windows import StaticOptions, first_image_hw, image_loaders, iter_static_samples, load_npz
+from ..static_windows import StaticOptions, iter_static_samples
 from ..windows import TrackScene
 from . import hypersim_raw
 from .base import SceneError, SceneRef, sanitise_key
+from .conversions import first_image_hw, image_loaders, load_npz
 
 FRAME = re.compile(r"^(\d+)_rgb\.(png|jpg)$")
 

@@ -48,9 +48,9 @@ import scipy.linalg
 
 from .. import geometry as geo
 from ..image_files import ImageReadError, read_image
-from ..static_windows import image_loaders
 from ..windows import TrackScene
 from .base import SceneError, SceneRef
+from .conversions import image_loaders
 
 CAMERA_TABLE = "metadata_camera_parameters.csv"
 SCENE = re.compile(r"^ai_\d{3}_\d{3}$")

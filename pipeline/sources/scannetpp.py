@@ -21,11 +21,10 @@ from typing import Iterator
 import numpy as np
 
 from ..shards import Sample
-from ..static_windows import (StaticOptions, first_image_hw, image_loaders, iter_static_samples,
-                              read_scene_metadata,
-                              millimetre_png)
+from ..static_windows import StaticOptions, iter_static_samples
 from ..windows import TrackScene
 from .base import SceneError, SceneRef, sanitise_key
+from .conversions import first_image_hw, image_loaders, millimetre_png, read_scene_metadata
 
 COLLECTIONS = {"dslr": "DSC", "iphone": "frame_"}
 

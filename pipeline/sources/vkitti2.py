@@ -37,9 +37,10 @@ from PIL import Image
 from .. import geometry as geo
 from ..image_files import ImageReadError, read_image
 from ..shards import Sample
-from ..static_windows import RigidMotion, StaticOptions, image_loaders, iter_static_samples, load_npz
+from ..static_windows import RigidMotion, StaticOptions, iter_static_samples
 from ..windows import TrackScene
 from .base import SceneError, SceneRef, sanitise_key
+from .conversions import image_loaders, load_npz
 
 SKY_CODE = 65535
 CM_PER_M = 100.0

@@ -29,9 +29,10 @@ from typing import Iterator
 import numpy as np
 
 from ..shards import Sample
-from ..static_windows import StaticOptions, first_image_hw, image_loaders, iter_static_samples, load_npz
+from ..static_windows import StaticOptions, iter_static_samples
 from ..windows import TrackScene
 from .base import SceneError, SceneRef, sanitise_key
+from .conversions import first_image_hw, image_loaders, load_npz
 
 AXES = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 FRAME = re.compile(r"^(\d+)_(\d+)\.jpg$")
