@@ -162,3 +162,40 @@ def test_interpolate_poses_slerps_rotation_lerps_centre_and_never_extrapolates()
     np.testing.assert_allclose(got[3, :3, 3], [1, 1, 0], atol=1e-12)
     np.testing.assert_allclose(got[[2, 4]], poses[[1, 2]], atol=1e-12)
     np.testing.assert_allclose(got[0], np.eye(4))  # invalid: identity, not the first pose
+
+
+@pytest.mark.parametrize("camera_form,motion_form", [("divide", "rigid"), ("similarity", "similarity")])
+def test_sample_world_anchors_scales_and_conjugates(camera_form, motion_form):
+    rng = np.random.default_rng(4)
+    s = 4
+    c2w = geo.se3(Rotation.from_rotvec(rng.normal(size=(s, 3))).as_matrix(), 3 * rng.normal(size=(s, 3)))
+    moving = geo.se3(Rotation.from_rotvec(0.2 * rng.normal(size=(s, 3))).as_matrix(), rng.normal(size=(s, 3)))
+    moving[0] = np.eye(4)
+    motions = np.stack([np.tile(np.eye(4), (s, 1, 1)), moving, np.tile(np.eye(4), (s, 1, 1))], axis=1)
+    anchor = geo.invert_se3(c2w[0])
+    seen = []
+    world = geo.sample_world(anchor, c2w, lambda rel: seen.append(rel.copy()) or 2.5, motions,
+                             camera_form=camera_form, motion_form=motion_form)
+    np.testing.assert_allclose(seen[0], anchor @ c2w, atol=1e-12)  # the scale is measured re-anchored, unscaled
+    assert world.scale == 2.5
+    np.testing.assert_allclose(world.cam2world[0], np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(world.cam2world[:, :3, :3], seen[0][:, :3, :3], atol=1e-12)  # rotations unscaled
+    np.testing.assert_allclose(world.cam2world[:, :3, 3], seen[0][:, :3, 3] / 2.5, atol=1e-12)
+    # A source point p moved by T lands where the sample-world motion takes W p: T' W p = W T p.
+    w = world.world_from_source
+    np.testing.assert_allclose(w, geo.scale_transform(2.5) @ anchor, atol=0)
+    p = rng.normal(size=3)
+    for t in range(s):
+        np.testing.assert_allclose(geo.apply_se3(world.instance_se3[t, 1], geo.apply_se3(w, p)),
+                                   geo.apply_se3(w, geo.apply_se3(moving[t], p)), atol=1e-12)
+    np.testing.assert_array_equal(world.instance_se3[:, 0], np.tile(np.eye(4), (s, 1, 1)))
+    assert geo.moving_instances(world.instance_se3) == [True, False]
+
+
+def test_sample_world_camera_anchor_and_exact_first_camera():
+    c2w = geo.se3(Rotation.from_rotvec([[0.3, -0.2, 0.1], [0.1, 0.4, 0.2]]).as_matrix(), [[1.0, 2, 3], [2, 0, 1]])
+    other = geo.se3(Rotation.from_rotvec([0.0, 0.01, 0.0]).as_matrix(), [0.01, 0, 0]) @ geo.invert_se3(c2w[0])
+    world = geo.sample_world(other, c2w, lambda rel: 1.0, camera_anchor=geo.invert_se3(c2w[0]), exact_first=True)
+    np.testing.assert_array_equal(world.cam2world[0], np.eye(4))
+    np.testing.assert_allclose(world.cam2world[1], geo.invert_se3(c2w[0]) @ c2w[1], atol=1e-12)
+    np.testing.assert_allclose(world.world_from_source, other, atol=0)  # the world follows `anchor`

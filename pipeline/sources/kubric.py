@@ -195,23 +195,17 @@ def _object_world_points(scene: KubricScene, t: int) -> tuple[np.ndarray, np.nda
     return mask, points
 
 
-def convert_kubric_scene(scene: KubricScene, opts: KubricOptions, dataset: str = "kubric") -> Sample:
-    s = scene.num_frames
-    src_h, src_w = scene.rgb.shape[1:3]
-    if (scene.ray_depth <= 0).any():
-        raise SceneError(f"{int((scene.ray_depth <= 0).sum())} depth values <= 0 (Kubric depth is always positive)")
-    k_src = geo.intrinsics_from_focal(scene.focal_length, scene.sensor_width, src_w, src_h)
-    depth_src = np.stack([geo.ray_distance_to_planar(d, k_src) for d in scene.ray_depth])
-    c2w_src = geo.se3(geo.quat_wxyz_to_matrix(scene.camera_quaternions), scene.camera_positions) @ geo.GL_TO_CV
-
+def _first_camera(scene: KubricScene, depth0: np.ndarray, k_src: np.ndarray, c2w0: np.ndarray,
+                  opts: KubricOptions) -> tuple[np.ndarray, dict]:
+    """world -> first camera: the Procrustes fit, checked against the metadata camera (which it
+    replaces only when too few object pixels are seen at frame 0), and the fit's diagnostics."""
     # Procrustes: independent world points of object pixels -> the same pixels from frame-0 depth.
     mask, world_pts = _object_world_points(scene, 0)
-    cam_pts = geo.unproject(depth_src[0], k_src)[mask]
-    alignment_info: dict
+    cam_pts = geo.unproject(depth0, k_src)[mask]
     if len(world_pts) >= opts.min_alignment_points:
         fit = geo.fit_first_frame_alignment(world_pts, cam_pts)
         ref = float(np.linalg.norm(cam_pts, axis=1).mean())
-        rot_deg, trans = geo.pose_disagreement(fit.world_to_camera, c2w_src[0])
+        rot_deg, trans = geo.pose_disagreement(fit.world_to_camera, c2w0)
         alignment_info = fit.report(ref) | {"camera_rotation_disagreement_deg": rot_deg,
                                             "camera_translation_disagreement": trans / ref}
         if alignment_info["rms_residual"] > opts.max_rms_residual:
@@ -222,9 +216,22 @@ def convert_kubric_scene(scene: KubricScene, opts: KubricOptions, dataset: str =
                              f"{trans / ref:.3g} of the depth (camera axes or quaternion order?)")
         world_to_cam0 = fit.world_to_camera
     else:
-        world_to_cam0 = geo.invert_se3(c2w_src[0])
+        world_to_cam0 = geo.invert_se3(c2w0)
         alignment_info = {"method": "metadata_camera", "num_points": int(len(world_pts)),
                           "reason": f"fewer than {opts.min_alignment_points} object pixels at frame 0"}
+    return world_to_cam0, alignment_info
+
+
+def convert_kubric_scene(scene: KubricScene, opts: KubricOptions, dataset: str = "kubric") -> Sample:
+    s = scene.num_frames
+    src_h, src_w = scene.rgb.shape[1:3]
+    if (scene.ray_depth <= 0).any():
+        raise SceneError(f"{int((scene.ray_depth <= 0).sum())} depth values <= 0 (Kubric depth is always positive)")
+    k_src = geo.intrinsics_from_focal(scene.focal_length, scene.sensor_width, src_w, src_h)
+    depth_src = np.stack([geo.ray_distance_to_planar(d, k_src) for d in scene.ray_depth])
+    c2w_src = geo.se3(geo.quat_wxyz_to_matrix(scene.camera_quaternions), scene.camera_positions) @ geo.GL_TO_CV
+
+    world_to_cam0, alignment_info = _first_camera(scene, depth_src[0], k_src, c2w_src[0], opts)
 
     # Instance motion frame 0 -> t, in the source world, checked against the boxes.
     motions = [np.tile(np.eye(4), (s, 1, 1))]
