@@ -21,12 +21,12 @@ and hand it to `iter_static_samples`, which adds to windows.py only what it cann
   catches axes a depth comparison cannot: a side camera facing building fronts at nearly constant
   depth sees the same depth whichever way it moves;
 - **dense rigid motion** (VKITTI2 cars): a reader's per-window instance map of frame 0 and per-instance
-  motions in its source world are conjugated into the sample world (`meta.world_from_source`,
-  which includes the scale), the map is resized through the sample's `PixelMap`, and the motions
-  are checked against the depth of later frames.
+  motions in its source world are conjugated into the sample world (T' = W T W^-1, W =
+  `meta.world_from_source`, which includes the scale), the map is resized through the sample's
+  `PixelMap`, and the motions are checked against the depth of later frames.
 
-Each window's sample itself (re-anchoring, resizing, scale, meta) comes from
-`windows.build_window_sample`, unchanged.
+Each window's sample itself (re-anchoring, resizing, scale, meta, and the motions' conjugation:
+`geometry.sample_world`) comes from `windows.build_window_sample`, unchanged.
 """
 from __future__ import annotations
 
