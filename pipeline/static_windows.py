@@ -21,29 +21,26 @@ and hand it to `iter_static_samples`, which adds to windows.py only what it cann
   catches axes a depth comparison cannot: a side camera facing building fronts at nearly constant
   depth sees the same depth whichever way it moves;
 - **dense rigid motion** (VKITTI2 cars): a reader's per-window instance map of frame 0 and per-instance
-  motions in its source world are conjugated into the sample world (`meta.world_from_source`,
-  which includes the scale), the map is resized through the sample's `PixelMap`, and the motions
-  are checked against the depth of later frames.
+  motions in its source world are conjugated into the sample world (T' = W T W^-1, W =
+  `meta.world_from_source`, which includes the scale), the map is resized through the sample's
+  `PixelMap`, and the motions are checked against the depth of later frames.
 
-Each window's sample itself (re-anchoring, resizing, scale, meta) comes from
-`windows.build_window_sample`, unchanged.
+Each window's sample itself (re-anchoring, resizing, scale, meta, and the motions' conjugation:
+`geometry.sample_world`) comes from `windows.build_window_sample`, unchanged.
 """
 from __future__ import annotations
 
 import dataclasses
-import zipfile
 import zlib
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable, Iterator
 
 import numpy as np
 
 from . import geometry as geo
-from .image_files import ImageReadError, read_image
 from .shards import Sample
 from .sources.base import SceneError, SceneFiltered
-from .windows import TrackScene, WindowOptions, build_window_sample, plan_windows
+from .windows import TrackScene, WindowOptions, build_window_sample, check_cameras, plan_windows
 
 
 @dataclass
@@ -262,25 +259,33 @@ class RigidMotion:
     instances: list[dict]  # per id 1..K: whatever the reader knows (track id, held frames, ...)
 
 
+def _checked_motion(rigid: Callable[[np.ndarray], RigidMotion | None], frames: np.ndarray
+                    ) -> tuple[RigidMotion | None, SceneError | None]:
+    """The window's rigid motion, checked against the window; a SceneError is returned, not raised,
+    so that the window's own checks (multi-view) still report first, as they always did."""
+    try:
+        motion = rigid(frames)
+        if motion is not None:
+            s, k1 = len(frames), motion.motions.shape[1]
+            if motion.motions.shape != (s, k1, 4, 4) or motion.instance_map.max(initial=0) >= k1:
+                raise SceneError(f"rigid motion has shape {motion.motions.shape} for {s} frames and ids up to "
+                                 f"{motion.instance_map.max(initial=0)}")
+        return motion, None
+    except SceneError as exc:
+        return None, exc
+
+
 def attach_rigid_motion(sample: Sample, motion: RigidMotion, opts: ConsistencyOptions) -> None:
-    """Turn a motion-"none" window sample into a dense_rigid one (in place)."""
-    s = sample.rgb.shape[0]
-    k1 = motion.motions.shape[1]
-    if motion.motions.shape != (s, k1, 4, 4) or motion.instance_map.max(initial=0) >= k1:
-        raise SceneError(f"rigid motion has shape {motion.motions.shape} for {s} frames and ids up to "
-                         f"{motion.instance_map.max(initial=0)}")
-    world_from_source = np.asarray(sample.meta["world_from_source"], np.float64)  # similarity incl. scale
-    source_from_world = np.linalg.inv(world_from_source)
-    se3 = world_from_source[None, None] @ motion.motions.astype(np.float64) @ source_from_world[None, None]
-    se3[:, 0] = np.eye(4)
+    """Turn a window sample built with the motions (`build_window_sample(motions=...)`, which moved
+    them into the sample world) into a dense_rigid one (in place): the instance map, the meta and
+    the check."""
     pm = sample.meta["pixel_map"]
     pixel_map = geo.PixelMap(pm["sx"], pm["sy"], pm["ox"], pm["oy"])
     ids = geo.resize_nearest(motion.instance_map, pixel_map, sample.rgb.shape[1:3])
     sample.instance_map = ids.astype(np.int64)
-    sample.instance_se3 = se3
     sample.meta["motion"] = "dense_rigid"
-    sample.meta["instances"] = [dict(info, id=i + 1, moving=bool(np.abs(se3[:, i + 1] - np.eye(4)).max() > 1e-9))
-                                for i, info in enumerate(motion.instances)]
+    sample.meta["instances"] = [dict(info, id=i + 1, moving=moving) for i, (info, moving)
+                                in enumerate(zip(motion.instances, geo.moving_instances(sample.instance_se3)))]
     sample.meta["rigid_check"] = check_rigid(sample, opts)
 
 
@@ -320,11 +325,7 @@ def iter_static_samples(scene: TrackScene, opts: StaticOptions,
     the source world's gravity direction, where the dataset defines one (the gravity guard)."""
     if scene.load_tracks is not None:
         raise ValueError("iter_static_samples is for scenes without tracks; use windows.iter_window_samples")
-    if scene.intrinsics.shape != (scene.num_frames, 3, 3) or scene.cam2world.shape != (scene.num_frames, 4, 4):
-        raise SceneError(f"cameras are {scene.intrinsics.shape} / {scene.cam2world.shape} for {scene.num_frames} frames")
-    for name, arr in (("intrinsics", scene.intrinsics), ("camera poses", scene.cam2world)):
-        if not np.isfinite(arr).all():
-            raise SceneError(f"{name} have {int((~np.isfinite(arr)).sum())} non-finite values")
+    check_cameras(scene)
     plan = plan_strided_windows(scene.num_frames, opts, f"{scene.dataset}/{scene.split}/{scene.scene_id}")
     if not plan:
         raise SceneFiltered(f"{scene.num_frames} frames give no window of at least "
@@ -338,115 +339,14 @@ def iter_static_samples(scene: TrackScene, opts: StaticOptions,
             scene_check["gravity"] = check_gravity(scene.cam2world, world_down, opts.consistency.max_gravity_angle_deg)
         scene_check["pairs"] = check_scene_pairs(scene, opts.consistency)
     for i, (frames, stride) in enumerate(plan):
+        motion, motion_error = _checked_motion(rigid, frames) if rigid is not None else (None, None)
         sample = build_window_sample(scene, frames, dataclasses.replace(opts.window, frame_stride=stride),
-                                     None, None, i)
+                                     None, None, i, motions=None if motion is None else motion.motions.astype(np.float64))
         if opts.consistency.enabled:
             sample.meta["multiview_check"] = {**check_multiview(sample, opts.consistency), "scene": scene_check}
-        if rigid is not None:
-            motion = rigid(frames)
-            if motion is not None:
-                attach_rigid_motion(sample, motion, opts.rigid)
+        if motion_error is not None:
+            raise motion_error
+        if motion is not None:
+            attach_rigid_motion(sample, motion, opts.rigid)
         sample.meta["scene_windows"] = summary
         yield sample
-
-
-# --------------------------------------------------------------------------- shared conversions
-
-
-def rotate_upright(k: np.ndarray, c2w: np.ndarray, hw: tuple[int, int], quarter_turns_cw: int):
-    """Intrinsics, pose and size after rotating an image `quarter_turns_cw` x 90 deg clockwise.
-
-    Clockwise: u' = H-1-v, v' = u; the new camera's x axis is the old -y, its y the old x, so
-    c2w' = c2w @ R with R's columns (0,-1,0), (1,0,0), (0,0,1). Applied 0..3 times."""
-    k, c2w = np.asarray(k, np.float64).copy(), np.asarray(c2w, np.float64).copy()
-    h, w = hw
-    turn = geo.se3(np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), np.zeros(3))
-    for _ in range(quarter_turns_cw % 4):
-        fx, fy, cx, cy = k[..., 0, 0].copy(), k[..., 1, 1].copy(), k[..., 0, 2].copy(), k[..., 1, 2].copy()
-        k[..., 0, 0], k[..., 1, 1], k[..., 0, 2], k[..., 1, 2] = fy, fx, h - 1 - cy, cx
-        c2w = c2w @ turn
-        h, w = w, h
-    return k, c2w, (h, w)
-
-
-def rotate_image(image: np.ndarray, quarter_turns_cw: int) -> np.ndarray:
-    """The pixels of `rotate_upright`: np.rot90 turns counter-clockwise for positive k."""
-    return np.ascontiguousarray(np.rot90(image, k=-(quarter_turns_cw % 4), axes=(0, 1)))
-
-
-def load_npz(path, what: str | None = None, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
-    """An npz's arrays (or only `keys`, those present) without unpickling; any broken file, or a
-    wanted member that is a pickled object array, is a SceneError naming it.
-
-    With `keys`, members are read straight from the zip (`<key>.npy` through numpy's .npy reader,
-    allow_pickle=False), so an npz that also holds pickled objects (CUT3R's
-    new_scene_metadata.npz: `image_collection`, `video_collection` dicts) is read without ever
-    touching them."""
-    name = what or Path(path).name
-    try:
-        if keys is None:
-            with np.load(path, allow_pickle=False) as data:
-                return {k: data[k] for k in data.files}
-        out = {}
-        with zipfile.ZipFile(path) as archive:
-            members = set(archive.namelist())
-            for key in keys:
-                if f"{key}.npy" in members:
-                    with archive.open(f"{key}.npy") as f:
-                        out[key] = np.lib.format.read_array(f, allow_pickle=False)
-        return out
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise SceneError(f"{name}: unreadable npz ({exc})") from exc
-
-
-SCENE_METADATA = ("scene_metadata.npz", "new_scene_metadata.npz")  # CUT3R-style preprocessed scenes
-
-
-def read_scene_metadata(scene_dir: Path, intrinsics_shape: tuple[int, ...]) -> tuple[dict, str]:
-    """The per-scene npz of the preprocessed layouts (`images`, `trajectories` (n,4,4) cam2world,
-    `intrinsics` (n, *intrinsics_shape)), checked; returns (arrays, file name)."""
-    path = next((scene_dir / n for n in SCENE_METADATA if (scene_dir / n).exists()), None)
-    if path is None:
-        raise SceneError(f"neither {' nor '.join(SCENE_METADATA)} exists")
-    meta = load_npz(path, keys=("images", "trajectories", "intrinsics"))  # new_*: pickled dicts beside them
-    missing = [k for k in ("images", "trajectories", "intrinsics") if k not in meta]
-    if missing:
-        raise SceneError(f"{path.name}: missing key(s) {missing}")
-    n = meta["images"].shape[0] if meta["images"].ndim == 1 else -1
-    for key, shape in (("trajectories", (n, 4, 4)), ("intrinsics", (n, *intrinsics_shape))):
-        if meta[key].shape != shape:
-            raise SceneError(f"{path.name}: {key} has shape {meta[key].shape}, expected {shape}")
-    return meta, path.name
-
-
-def image_loaders(rgb_files: list, depth_files: list, decode_depth: Callable[[object], np.ndarray],
-                  quarter_turns_cw: int = 0):
-    """(load_rgb, load_depth) for TrackScene over per-frame files; a broken file is a SceneError
-    naming it. `decode_depth(path)` returns planar metres with 0 = invalid; both maps are turned
-    `quarter_turns_cw` x 90 deg clockwise (see rotate_upright)."""
-    def load_rgb(idx):
-        try:
-            return np.stack([rotate_image(read_image(rgb_files[i], np.uint8, 3), quarter_turns_cw) for i in idx])
-        except (ImageReadError, ValueError) as exc:  # ValueError: frames of different sizes
-            raise SceneError(f"rgb: {exc}") from exc
-
-    def load_depth(idx):
-        try:
-            return np.stack([rotate_image(decode_depth(depth_files[i]), quarter_turns_cw) for i in idx])
-        except (ImageReadError, ValueError) as exc:
-            raise SceneError(f"depth: {exc}") from exc
-
-    return load_rgb, load_depth
-
-
-def millimetre_png(path) -> np.ndarray:
-    """uint16 millimetre PNG (ARKitScenes, ScanNet++) -> metres, 0 = invalid."""
-    codes = read_image(path, np.uint16, 1)
-    return np.where(codes > 0, codes.astype(np.float32) / np.float32(1000.0), 0.0).astype(np.float32)
-
-
-def first_image_hw(path) -> tuple[int, int]:
-    try:
-        return read_image(path, np.uint8, 3).shape[:2]
-    except ImageReadError as exc:
-        raise SceneError(str(exc)) from exc
