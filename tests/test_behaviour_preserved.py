@@ -101,9 +101,10 @@ def case_dynamic_replica(tmp: Path) -> dict:
 
 def case_mcap(tmp: Path) -> dict:
     (tmp / "m").mkdir(parents=True)
-    fd.write_mcap(tmp / "m" / "rec_a.mcap", fd.make_scene(num_frames=8, hw=(84, SIZE), seed=31), extra_images=2)
+    fd.write_mcap(tmp / "m" / "rec_a.mcap", fd.make_scene(num_frames=8, hw=(84, SIZE), seed=31), extra_images=2,
+                  pose_jitter_ns=0)  # poses at the image stamps: the reader interpolates the transform tree (issue 22)
     return _dataset(tmp / "m", "mcap", window={"window_length": 4, "min_window_frames": 2},
-                    topics={"depth": "/camera/depth"})
+                    topics={"depth": "/camera/depth"}, chunk_windows=None)  # one scene per file
 
 
 def case_vkitti2(tmp: Path) -> dict:
@@ -196,8 +197,10 @@ EXPECTED_SHARDS: dict[str, dict[str, str]] = {'arkitscenes': {'arkitscenes_train
  'hypersim': {'hypersim_train_ai_001_001_cam_00_000': 'bc0dfa77c28e0a892cf6fe294cdca975149de4ffa8285f6615fee42640bfff62'},
  'kubric': {'kubric_train_00010_000': '0ecaa50723f406df8942e7ea4310aaab155cdfafd37274551d6f1273ea6d7ec1',
             'kubric_train_00011_000': 'acbbadee100f54496c16e2891c07b53b7d34d5c1b7a86a96b1bbb3458465eaba'},
- 'mcap': {'mcap_train_rec_a_000': '69fbc18c615662ecfe2bd0587504d6848111f903f7b2ed3531a538a855443da1',
-          'mcap_train_rec_a_004': '214027eb4fc37f610efc0c5dbe9a32331cee8a4bd8331218e177c733ffddbf9f'},
+ # mcap re-recorded after issue 22 (transform-tree interpolation: cam2world within 7e-17, meta gains the
+ # calibration, topics and drop counts); every other value is the one recorded before issue 19.
+ 'mcap': {'mcap_train_rec_a_000': '0fabcd13d4ea6b3500352d4e584b1bb52c8a9bdb91084d7e7a55f6085633ffa8',
+          'mcap_train_rec_a_004': '77715a4558e8fb3ee459e03bbe551b21ba46b36763c28afc1f1aecc1ed3aa8a8'},
  'movi_f': {'movi_f_train_00000_00000_000': '3a54fcc2f7cd42c7e23a20fb1ccc54dd9f9c419d1a78fbfdbbe02a2ad2d8a766',
             'movi_f_train_00000_00001_000': '438901442136bff52bb5a7803b8343992d7daa4f14bead7cdf12a0efe313c0fd',
             'movi_f_validation_00000_00000_000': '27abb92b4388fac115d48fb9ee6406a046f243b538460d7148624fed8e357185'},
