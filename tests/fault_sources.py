@@ -7,14 +7,15 @@ the marker file `dataset.crash_marker` records that the crash happened.
 import os
 from pathlib import Path
 
-from pipeline.sources import SOURCES
+from pipeline.sources import build_source
 
 
 class CrashOnce:
     name = "kubric"
 
     def __init__(self, cfg):
-        self.inner = SOURCES["kubric"](cfg)
+        own = ("source_class", "crash_scene", "crash_marker")  # this plug-in's keys, not the inner reader's
+        self.inner = build_source({**cfg, "dataset": {k: v for k, v in cfg["dataset"].items() if k not in own}})
         self.crash_scene = cfg["dataset"]["crash_scene"]
         self.marker = Path(cfg["dataset"]["crash_marker"])
 

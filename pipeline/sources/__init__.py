@@ -1,140 +1,125 @@
-"""Dataset readers. `build_source(cfg)` picks one by `cfg["dataset"]["name"]`.
+"""Dataset readers. `build_source(cfg)` builds the one `cfg["dataset"]["name"]` names.
 
-A reader outside this package plugs in with `dataset.source_class=package.module:ClassName`; the
-class is built as `ClassName(cfg)` and must provide `name`, `list_scenes()` and `convert(ref)`.
+Every reader is a `"module:Class"` string: the built-in ones in `READERS`, one of your own with
+`dataset.source_class=package.module:ClassName`; both are built by `build_reader`. A class must
+provide `name`, `list_scenes()` and `convert(ref)`, and is built one of two ways:
+
+* its constructor takes `(cfg)`: `ClassName(cfg)` with the whole job config (it reads what it needs);
+* its constructor is typed, `(root, options: <X>Options, ..., keyword=default, ...)`: each
+  parameter annotated with a class that has `from_config` (KubricOptions, WindowOptions,
+  StaticOptions, McapOptions) is built from the dataset section (with `resolution` merged in),
+  every other parameter is taken from the `dataset.<parameter>` of the same name when given. The
+  constructor's keyword defaults are the reader's defaults (the only place in code that holds
+  them); a reader's own defaults for the shared window settings (Stereo4D's paper filter) are its
+  class attribute `window_defaults`. A dataset key that no part reads is an error naming the key
+  and the valid ones.
 """
 from __future__ import annotations
 
 import importlib
+import inspect
+import typing
 
+READERS = {
+    "kubric": "pipeline.sources.kubric:KubricSource",
+    "movi_f": "pipeline.sources.movi_f:MoviFSource",
+    "stereo4d": "pipeline.sources.stereo4d:Stereo4DSource",
+    "pointodyssey": "pipeline.sources.pointodyssey:PointOdysseySource",
+    "dynamic_replica": "pipeline.sources.dynamic_replica:DynamicReplicaSource",
+    "mcap": "pipeline.sources.mcap:McapSource",
+    "vkitti2": "pipeline.sources.vkitti2:VKitti2Source",
+    "scannetpp": "pipeline.sources.scannetpp:ScanNetppSource",
+    "arkitscenes": "pipeline.sources.arkitscenes:ARKitScenesSource",
+    "hypersim": "pipeline.sources.hypersim:HypersimSource",
+    "waymo": "pipeline.sources.waymo:WaymoSource",
+}
 
-def _kubric(cfg):
-    from .kubric import KubricOptions, KubricSource
+# Keys of the dataset section that the job reads, not the reader (the built-in sample, the plug-in).
+JOB_KEYS = frozenset({"name", "source_class", "sample", "builtin_sample", "sample_dir"})
 
-    ds = cfg["dataset"]
-    return KubricSource(ds["root"], KubricOptions.from_config({**ds, "resolution": cfg["resolution"]}),
-                        splits=ds.get("splits"))
-
-
-def _movi_f(cfg):
-    from .kubric import KubricOptions
-    from .movi_f import MoviFSource
-
-    ds = cfg["dataset"]
-    return MoviFSource(ds["root"], KubricOptions.from_config({**ds, "resolution": cfg["resolution"]}),
-                       config=ds.get("config"), version=ds.get("version"), splits=ds.get("splits"))
-
-
-def _window_options(cfg, **defaults):
-    from ..windows import WindowOptions
-
-    return WindowOptions.from_config({**cfg["dataset"], "resolution": cfg["resolution"]}, **defaults)
-
-
-def _stereo4d(cfg):
-    from .stereo4d import Stereo4DSource
-
-    ds = cfg["dataset"]
-    return Stereo4DSource(ds["root"], _window_options(cfg, min_valid_points=10000, density_level="scene",
-                                                          alignment={"mode": "pose"}),
-                          splits=ds.get("splits"), hfov_deg=ds.get("hfov_deg", 60.0),
-                          default_split=ds.get("default_split", "train"))
-
-
-def _pointodyssey(cfg):
-    from .pointodyssey import PointOdysseySource
-
-    ds = cfg["dataset"]
-    return PointOdysseySource(ds["root"], _window_options(cfg), splits=ds.get("splits"),
-                              skip_prefixes=ds.get("skip_prefixes", ()))
-
-
-def _dynamic_replica(cfg):
-    from .dynamic_replica import DynamicReplicaSource
-
-    ds = cfg["dataset"]
-    return DynamicReplicaSource(ds["root"], _window_options(cfg), splits=ds.get("splits"))
-
-
-def _mcap(cfg):
-    from .mcap import McapOptions, McapSource
-
-    ds = cfg["dataset"]
-    return McapSource(ds["root"], _window_options(cfg, alignment={"mode": "pose"}), McapOptions.from_config(ds),
-                      splits=ds.get("splits"))
-
-
-def _static_options(cfg, **defaults):
-    from ..static_windows import StaticOptions
-
-    return StaticOptions.from_config({**cfg["dataset"], "resolution": cfg["resolution"]}, **defaults)
-
-
-def _vkitti2(cfg):
-    from .vkitti2 import VKitti2Source
-
-    ds = cfg["dataset"]
-    return VKitti2Source(ds["root"], _static_options(cfg), layout=ds.get("layout", "raw"),
-                         split=ds.get("split", "train"), splits=ds.get("splits"), cameras=ds.get("cameras", (0, 1)),
-                         variations=ds.get("variations"), rigid_motion=ds.get("rigid_motion", "auto"),
-                         max_depth_m=ds.get("max_depth_m", 655.0))
-
-
-def _scannetpp(cfg):
-    from .scannetpp import ScanNetppSource
-
-    ds = cfg["dataset"]
-    return ScanNetppSource(ds["root"], _static_options(cfg), layout=ds.get("layout", "preprocessed"),
-                           splits=ds.get("splits"), collections=ds.get("collections", ("dslr", "iphone")),
-                           colmap_half_pixel=ds.get("colmap_half_pixel", True))
-
-
-def _arkitscenes(cfg):
-    from .arkitscenes import ARKitScenesSource
-
-    ds = cfg["dataset"]
-    if "max_time_offset_s" in ds:  # replaced: a seconds tolerance rejected 60 fps videos or kept stale poses
-        raise ValueError("dataset.max_time_offset_s is gone: use dataset.pose_sync=interpolate|nearest and "
-                         "dataset.pose_tolerance_frames (frame periods, nearest only)")
-    return ARKitScenesSource(ds["root"], _static_options(cfg), layout=ds.get("layout", "raw"), splits=ds.get("splits"),
-                             pose_sync=ds.get("pose_sync", "interpolate"),
-                             pose_tolerance_frames=ds.get("pose_tolerance_frames", 0.5),
-                             max_pose_gap_s=ds.get("max_pose_gap_s", 0.5), sky_from=ds.get("sky_from", "poses"),
-                             default_sky=ds.get("default_sky"))
-
-
-def _hypersim(cfg):
-    from .hypersim import HypersimSource
-
-    ds = cfg["dataset"]
-    return HypersimSource(ds["root"], _static_options(cfg), layout=ds.get("layout", "preprocessed"),
-                          splits=ds.get("splits"), depth_kind=ds.get("depth_kind", "planar"), rgb=ds.get("rgb", "tonemap"))
-
-
-def _waymo(cfg):
-    from .waymo import WaymoSource
-
-    ds = cfg["dataset"]
-    return WaymoSource(ds["root"], _static_options(cfg), layout=ds.get("layout", "preprocessed"),
-                       splits=ds.get("splits"), cameras=ds.get("cameras", (1, 2, 3, 4, 5)),
-                       pose_axes=ds.get("pose_axes", "opencv"))
-
-
-SOURCES = {"kubric": _kubric, "movi_f": _movi_f, "stereo4d": _stereo4d, "pointodyssey": _pointodyssey,
-           "dynamic_replica": _dynamic_replica, "mcap": _mcap,
-           "vkitti2": _vkitti2, "scannetpp": _scannetpp, "arkitscenes": _arkitscenes,
-           "hypersim": _hypersim, "waymo": _waymo}
+# Settings that were replaced: the message says what to use instead.
+REMOVED_KEYS = {
+    # a seconds tolerance rejected 60 fps videos or kept stale poses
+    "max_time_offset_s": "dataset.max_time_offset_s is gone: use dataset.pose_sync=interpolate|nearest and "
+                         "dataset.pose_tolerance_frames (frame periods, nearest only)",
+}
 
 
 def build_source(cfg: dict):
     ds = cfg["dataset"]
     if ds.get("source_class"):
-        module, _, cls = ds["source_class"].partition(":")
-        return getattr(importlib.import_module(module), cls)(cfg)
+        return build_reader(ds["source_class"], cfg)
     try:
-        factory = SOURCES[ds["name"]]
+        spec = READERS[ds["name"]]
     except KeyError:
-        raise ValueError(f"unknown dataset {ds['name']!r}; known: {sorted(SOURCES)}") from None
+        raise ValueError(f"unknown dataset {ds['name']!r}; known: {sorted(READERS)}") from None
     if ds.get("root") is None:
         raise ValueError(f"dataset.root is not set for {ds['name']!r}")
-    return factory(cfg)
+    return build_reader(spec, cfg)
+
+
+def reader_class(spec: str) -> type:
+    """The class a `"package.module:ClassName"` string names."""
+    module, sep, name = spec.partition(":")
+    if not (module and sep and name):
+        raise ValueError(f"a reader is given as 'package.module:ClassName', got {spec!r}")
+    try:
+        return getattr(importlib.import_module(module), name)
+    except AttributeError:
+        raise ValueError(f"{module} has no reader class {name!r}") from None
+
+
+def build_reader(spec: str, cfg: dict):
+    """The reader `spec` names, built from the job config (see the module docstring)."""
+    cls = reader_class(spec)
+    params = list(inspect.signature(cls).parameters.values())
+    if [p.name for p in params] == ["cfg"]:
+        return cls(cfg)
+    ds = cfg["dataset"]
+    gone = sorted(REMOVED_KEYS.keys() & ds.keys())
+    if gone:
+        raise ValueError(REMOVED_KEYS[gone[0]])
+    hints = typing.get_type_hints(cls.__init__)
+    section = {**ds, "resolution": cfg["resolution"]}
+    args, valid = {}, set(JOB_KEYS)
+    for p in params:
+        options = hints.get(p.name)
+        if hasattr(options, "from_config"):
+            args[p.name] = _options(options, section, getattr(cls, "window_defaults", {}))
+            valid |= config_keys(options)
+        else:
+            valid.add(p.name)
+            if p.name in ds:
+                args[p.name] = ds[p.name]
+            elif p.default is inspect.Parameter.empty:
+                raise ValueError(f"dataset.{p.name} is required by {spec}")
+    unknown = sorted(set(ds) - valid)
+    if unknown:
+        raise ValueError(f"unknown key{'s' if len(unknown) > 1 else ''} "
+                         f"{', '.join('dataset.' + k for k in unknown)} for dataset {ds.get('name')!r} "
+                         f"({spec}); valid keys: {', '.join(sorted(valid))}")
+    return cls(**args)
+
+
+def _options(options: type, section: dict, window_defaults: dict):
+    from ..static_windows import StaticOptions
+    from ..windows import WindowOptions
+
+    if issubclass(options, (WindowOptions, StaticOptions)):
+        return options.from_config(section, **window_defaults)
+    return options.from_config(section)
+
+
+def config_keys(options: type) -> set[str]:
+    """The dataset keys an options class's `from_config` reads."""
+    from ..static_windows import StaticOptions
+    from ..windows import WindowOptions
+    from .kubric import KubricOptions
+
+    if issubclass(options, WindowOptions):
+        return WindowOptions.settings() | {"window", "filters", "alignment"}
+    if issubclass(options, StaticOptions):
+        return config_keys(WindowOptions) | {"consistency", "rigid_check"}
+    if issubclass(options, KubricOptions):
+        return {"alignment"}  # its fields are alignment.<name> (and resolution, outside the dataset)
+    return set(options.config_keys())

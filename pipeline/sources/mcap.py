@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import base64
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Iterator
 
@@ -50,11 +50,15 @@ class McapOptions:
     default_split: str = "train"
 
     @classmethod
+    def config_keys(cls) -> set[str]:
+        """The dataset keys `from_config` reads: `topics.<name>` and the flat settings."""
+        return {"topics"} | {f.name for f in fields(cls) if not f.name.endswith("_topic")}
+
+    @classmethod
     def from_config(cls, ds: dict) -> "McapOptions":
         topics = ds.get("topics") or {}
         values = {f"{k}_topic": v for k, v in topics.items()}
-        values.update({k: ds[k] for k in ("world_frame", "camera_frame", "sync_tolerance_ms", "depth_scale",
-                                            "default_split") if k in ds})
+        values.update({k: ds[k] for k in cls.config_keys() - {"topics"} if k in ds})
         return cls(**values)
 
 
@@ -171,6 +175,7 @@ class McapSource:
     """`dataset=mcap`."""
 
     name = "mcap"
+    window_defaults = {"alignment": {"mode": "pose"}}  # the recorded poses are used as they are
 
     def __init__(self, root: str | Path, options: WindowOptions, mcap_options: McapOptions,
                  splits: list[str] | None = None):
