@@ -23,6 +23,15 @@ class TypedReader:
         self.root, self.options, self.flavour = root, options, flavour
 
 
+class WholeConfigReader:
+    """A plug-in of the original contract: `Class(cfg)`, whatever its parameter is called."""
+
+    name = "whole"
+
+    def __init__(self, config):
+        self.config = config
+
+
 def yaml(name):
     ds = OmegaConf.to_container(OmegaConf.load(CONF / f"{name}.yaml"))
     ds.pop("sample", None)  # the built-in sample's settings (needs output_dir)
@@ -97,6 +106,12 @@ def test_a_plugin_is_built_the_same_way(tmp_path):
     assert (src.options.window_length, src.options.min_valid_points, src.options.long_side) == (5, 7, 112)
     with pytest.raises(ValueError, match=r"unknown key dataset.flavor .*valid keys: .*flavour"):
         build_source({"resolution": RES, "dataset": {**ds, "flavour": None, "flavor": "x"}})
+
+
+def test_a_plugin_without_options_gets_the_whole_config(tmp_path):
+    cfg = {"resolution": RES, "dataset": {"name": "whole", "source_class": f"{__name__}:WholeConfigReader",
+                                          "anything": 1}}
+    assert build_source(cfg).config is cfg
 
 
 def test_a_bad_class_string_is_an_error():

@@ -4,7 +4,6 @@ Every reader is a `"module:Class"` string: the built-in ones in `READERS`, one o
 `dataset.source_class=package.module:ClassName`; both are built by `build_reader`. A class must
 provide `name`, `list_scenes()` and `convert(ref)`, and is built one of two ways:
 
-* its constructor takes `(cfg)`: `ClassName(cfg)` with the whole job config (it reads what it needs);
 * its constructor is typed, `(root, options: <X>Options, ..., keyword=default, ...)`: each
   parameter annotated with a class that has `from_config` (KubricOptions, WindowOptions,
   StaticOptions, McapOptions) is built from the dataset section (with `resolution` merged in),
@@ -12,7 +11,8 @@ provide `name`, `list_scenes()` and `convert(ref)`, and is built one of two ways
   constructor's keyword defaults are the reader's defaults (the only place in code that holds
   them); a reader's own defaults for the shared window settings (Stereo4D's paper filter) are its
   class attribute `window_defaults`. A dataset key that no part reads is an error naming the key
-  and the valid ones.
+  and the valid ones;
+* otherwise (no options parameter): `ClassName(cfg)` with the whole job config, which it reads itself.
 """
 from __future__ import annotations
 
@@ -72,33 +72,40 @@ def reader_class(spec: str) -> type:
 def build_reader(spec: str, cfg: dict):
     """The reader `spec` names, built from the job config (see the module docstring)."""
     cls = reader_class(spec)
-    params = list(inspect.signature(cls).parameters.values())
-    if [p.name for p in params] == ["cfg"]:
-        return cls(cfg)
+    options = option_parameters(cls)
+    if not options:
+        return cls(cfg)  # the plug-in contract: the class reads the whole job config itself
     ds = cfg["dataset"]
     gone = sorted(REMOVED_KEYS.keys() & ds.keys())
     if gone:
         raise ValueError(REMOVED_KEYS[gone[0]])
-    hints = typing.get_type_hints(cls.__init__)
     section = {**ds, "resolution": cfg["resolution"]}
     args, valid = {}, set(JOB_KEYS)
-    for p in params:
-        options = hints.get(p.name)
-        if hasattr(options, "from_config"):
-            args[p.name] = _options(options, section, getattr(cls, "window_defaults", {}))
-            valid |= config_keys(options)
-        else:
-            valid.add(p.name)
-            if p.name in ds:
-                args[p.name] = ds[p.name]
-            elif p.default is inspect.Parameter.empty:
-                raise ValueError(f"dataset.{p.name} is required by {spec}")
+    for p in inspect.signature(cls).parameters.values():
+        if p.name in options:
+            args[p.name] = _options(options[p.name], section, getattr(cls, "window_defaults", {}))
+            valid |= config_keys(options[p.name])
+            continue
+        valid.add(p.name)
+        if p.name in ds:
+            args[p.name] = ds[p.name]
+        elif p.default is inspect.Parameter.empty:
+            raise ValueError(f"dataset.{p.name} is required by {spec}")
     unknown = sorted(set(ds) - valid)
     if unknown:
         raise ValueError(f"unknown key{'s' if len(unknown) > 1 else ''} "
                          f"{', '.join('dataset.' + k for k in unknown)} for dataset {ds.get('name')!r} "
                          f"({spec}); valid keys: {', '.join(sorted(valid))}")
     return cls(**args)
+
+
+def option_parameters(cls: type) -> dict[str, type]:
+    """The constructor parameters annotated with an options class (one with `from_config`)."""
+    try:
+        hints = typing.get_type_hints(cls.__init__)
+    except (NameError, TypeError):  # annotations that do not resolve: not a typed reader
+        return {}
+    return {name: t for name, t in hints.items() if isinstance(t, type) and hasattr(t, "from_config")}
 
 
 def _options(options: type, section: dict, window_defaults: dict):
