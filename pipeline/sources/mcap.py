@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import base64
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Iterator
 
@@ -47,6 +47,11 @@ class McapOptions:
     pose_topic: str = "/tf"
     static_pose_topic: str | None = "/tf_static"
     depth_topic: str | None = None
+
+    @classmethod
+    def config_keys(cls) -> set[str]:
+        """The dataset keys `from_config` reads: `topics.<name>` and the flat settings."""
+        return {"topics"} | {f.name for f in fields(cls) if not f.name.endswith("_topic")}
 
     @classmethod
     def from_config(cls, ds: dict) -> "McapOptions":
@@ -166,13 +171,14 @@ class McapSource:
     """`dataset=mcap`."""
 
     name = "mcap"
+    window_defaults = {"alignment": {"mode": "pose"}}  # the recorded poses are used as they are
 
     def __init__(self, root: str | Path, options: WindowOptions, mcap_options: McapOptions,
-                 splits: list[str] | None = None, recording: RecordingOptions | None = None):
+                 recording: RecordingOptions, splits: list[str] | None = None):
         self.root = Path(root)
         self.options = options
         self.mcap = mcap_options
-        self.rec = recording or RecordingOptions()
+        self.rec = recording
         self.splits = splits
 
     def files(self) -> list[tuple[str, Path]]:

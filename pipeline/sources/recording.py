@@ -66,6 +66,11 @@ class RecordingOptions:
             "chunk_windows", "default_split")
 
     @classmethod
+    def config_keys(cls) -> set[str]:
+        """The dataset keys `from_config` reads."""
+        return set(cls.KEYS)
+
+    @classmethod
     def from_config(cls, ds: dict) -> "RecordingOptions":
         return cls(**{k: ds[k] for k in cls.KEYS if k in ds})
 

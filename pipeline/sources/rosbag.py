@@ -47,6 +47,11 @@ class RosbagOptions:
     pose_frame: str | None = None
 
     @classmethod
+    def config_keys(cls) -> set[str]:
+        """The dataset keys `from_config` reads."""
+        return {"topics", "tf_topics", "pose_frame"}
+
+    @classmethod
     def from_config(cls, ds: dict) -> "RosbagOptions":
         topics = ds.get("topics") or {}
         values = {f"{k}_topic": v for k, v in topics.items() if k in ("image", "camera_info", "depth", "pose")}
@@ -211,6 +216,7 @@ class RosbagSource:
     """`dataset=rosbag`."""
 
     name = "rosbag"
+    window_defaults = {"alignment": {"mode": "pose"}}  # the recorded poses are used as they are
 
     def __init__(self, root: str | Path, options: WindowOptions, recording: RecordingOptions,
                  rosbag_options: RosbagOptions, splits: list[str] | None = None):
