@@ -115,3 +115,35 @@ def write_scannetpp(root: Path, scene: str, w2c: np.ndarray, dslr: np.ndarray | 
         _img(d / "images" / n)
     write_colmap_images_bin(d / "colmap/sparse_render_rgb/images.bin", entries)
     return w2c
+
+
+# ---- reconstruction ground truth (DA3-BENCH's own files: uint16 PNG depth, aliasing masks, PLY)
+
+
+def write_png16(path: Path, a: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    assert cv2.imwrite(str(path), np.asarray(a, np.uint16))
+
+
+def write_image(path: Path, h: int, w: int) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    assert cv2.imwrite(str(path), np.full((h, w, 3), 128, np.uint8))
+
+
+def write_hiroom_recon(root: Path, scene: str, gt_depth: list[np.ndarray], alias: dict[int, np.ndarray] | None = None):
+    """HiRoom's per-frame GT depth (uint16, 65535 = 100 m) and aliasing masks, images of the depth's
+    size, for frames 0000..; (poses: :func:`write_hiroom`)."""
+    d = Path(root) / "hiroom/data" / scene
+    for i, dep in enumerate(gt_depth):
+        write_image(d / "image" / f"{i:04d}.png", *dep.shape)
+        write_png16(d / "depth" / f"{i:04d}.png", np.round(dep / 100.0 * 65535.0))
+        if alias and i in alias:
+            write_png16(d / "aliasing_mask" / f"{i:04d}.png", alias[i].astype(np.uint16) * 255)
+
+
+def write_7scenes_recon(root: Path, scene: str, gt_depth: list[np.ndarray]):
+    """7Scenes' per-frame depth (uint16 mm, 65535 invalid) and colour images of that size."""
+    d = Path(root) / "7scenes/7Scenes" / scene / ("seq-02" if scene == "stairs" else "seq-01")
+    for i, dep in enumerate(gt_depth):
+        write_image(d / f"frame-{i:06d}.color.png", *dep.shape)
+        write_png16(d / f"frame-{i:06d}.depth.png", np.where(dep > 0, np.round(dep * 1000.0), 65535))

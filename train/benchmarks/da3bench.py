@@ -12,7 +12,24 @@ benchmark protocol (``reference/metrics.md`` §4.1; ``DA3:src/depth_anything_3/b
   scenes of a subset (``_mean_of_dicts``), ``average`` = mean over the subsets (DA3's summary).
 * Table 2's DTU pose column is DA3's ``dtu64`` (pose-only DTU, 64 views; ``pose_only`` preset).
 
-Not here (reported as not done): unposed reconstruction (Chamfer / F-score, TSDF fusion).
+Unposed reconstruction (Table 2, "Rec." columns; ``modes`` has ``recon_unposed``), DA3's
+``fuse3d`` / ``_prep_unposed`` / ``eval3d`` (``datasets/{hiroom,eth3d,sevenscenes}.py``):
+
+* Predictions also hold ``depth`` (n, H, W) and ``intrinsics`` (n, 3, 3) at the depth's
+  resolution (DA3's ``results.npz`` has the same keys beside ``extrinsics``).
+* Sim(3) from the predicted to the GT camera centres, :func:`da3_ransac_sim3` (RANSAC, seed 42);
+  per view, one at a time: depth resized to the stored image's size (nearest), multiplied by the
+  GT validity mask (:mod:`.da3bench_geometry`) and by the Sim(3) scale, intrinsics scaled by the
+  size ratios, depth beyond the TSDF ``depth_trunc`` dropped, back-projected through the aligned
+  camera and folded into a voxel-mean grid of the TSDF voxel size (DEVIATION: DA3 fuses with an
+  Open3D TSDF volume and samples 1M points from its mesh; labelled ``fusion`` in the protocol).
+* Scored by :func:`reconstruction_metrics` against the GT cloud with DA3's per-dataset threshold
+  and down-sampling voxel; ``f1`` (= fscore) per scene, mean over scenes, under
+  ``metrics["ransac_umeyama_sim3"]``. A scene whose reconstruction cannot be scored keeps its pose
+  score and is listed as failed (stage ``reconstruction``): the run is then incomplete.
+* Implemented for HiRoom, ETH3D, 7Scenes. NOT done: ScanNet++ reconstruction and DTU's Chamfer
+  (its own 22-scene release, MVSNet ObsMask protocol).
+
 For ``scannetpp`` DA3 undistorts and crops the iPhone frames before inference; the predict half
 here feeds the stored frames unchanged (the score half is unaffected).
 """
@@ -26,11 +43,41 @@ import numpy as np
 
 from pipeline.geometry import invert_se3
 from train.metrics.pose import COMPOSITIONS, pose_auc
+from train.metrics.reconstruction import (DATASET_THRESHOLDS, VoxelMeans, apply_sim3_to_poses, backproject, da3_ransac_sim3,
+                                          reconstruction_metrics)
 
 from . import da3bench_data as d3
+from . import da3bench_geometry as geo
 from .core import BadInput, Benchmark, Video, check_array, fmt
 
 METRICS = ("auc_3", "auc_30")
+MODES = ("pose", "recon_unposed")
+RECON_ALIGNMENT = "ransac_umeyama_sim3"  # the metrics key of the reconstruction scores
+RECON_METRICS = ("f1", "precision", "recall", "acc", "comp", "overall")
+ROWS_PER_CHUNK = 512  # back-projection chunk (an ETH3D DSLR view has 24 M pixels)
+
+
+def fuse_unposed(subset: str, geometry, depth, intrinsics, pred_c2w, gt_c2w) -> tuple[np.ndarray, float]:
+    """DA3's unposed fusion, streamed: (fused points, Sim(3) scale). ``geometry`` yields
+    ((H, W), GT validity mask or None) per frame."""
+    sim = da3_ransac_sim3(gt_c2w, pred_c2w)
+    aligned = apply_sim3_to_poses(sim, pred_c2w)
+    _, voxel = DATASET_THRESHOLDS[subset]  # TSDF voxel_length = the evaluation voxel for these sets
+    acc = VoxelMeans(voxel)
+    model_h, model_w = depth.shape[1:]
+    for i, ((h, w), mask) in enumerate(geometry):
+        d = cv2.resize(np.asarray(depth[i], np.float32), (w, h), interpolation=cv2.INTER_NEAREST)
+        d = np.where(np.isfinite(d), d, 0.0)
+        if mask is not None:
+            d = d * mask
+        d = d * sim.scale
+        d[(d <= 0) | (d > geo.MAX_DEPTH[subset])] = 0.0
+        k = np.array(intrinsics[i], np.float64, copy=True)
+        k[0] *= w / model_w
+        k[1] *= h / model_h
+        for r0 in range(0, h, ROWS_PER_CHUNK):
+            acc.add(backproject(d, k, aligned[i], slice(r0, r0 + ROWS_PER_CHUNK)))
+    return acc.points(), float(sim.scale)
 
 
 class DA3BenchPose(Benchmark):
@@ -41,6 +88,12 @@ class DA3BenchPose(Benchmark):
         for s in cfg["subsets"]:
             if s not in d3.SUBSETS:
                 raise SystemExit(f"da3bench: unknown subset {s!r}; choose from {d3.SUBSETS}")
+        self.modes = tuple(cfg.get("modes", ["pose"]))
+        if not self.modes or any(m not in MODES for m in self.modes):
+            raise SystemExit(f"da3bench: modes must be a non-empty subset of {MODES}, got {list(self.modes)}")
+
+    def _recon(self, video: Video) -> bool:
+        return "recon_unposed" in self.modes and video.subset in geo.RECON_SUBSETS
 
     def videos(self) -> list[Video]:
         out = []
@@ -67,7 +120,23 @@ class DA3BenchPose(Benchmark):
                 "auc": "1-degree histogram to T, mean of the cumulative sum (calculate_auc_np)",
                 "aggregation": "per scene, mean over scenes; average = mean over subsets",
                 "reference": "ByteDance-Seed/Depth-Anything-3 @ 2c21ea8 bench/utils.py compute_pose, bench/evaluator.py",
-                "predict_long_side": int(self.cfg.get("long_side", 518))}
+                "predict_long_side": int(self.cfg.get("long_side", 518)), "modes": list(self.modes),
+                **({"reconstruction": self._recon_protocol()} if "recon_unposed" in self.modes else {})}
+
+    def _recon_protocol(self) -> dict:
+        subs = [s for s in self.cfg["subsets"] if s in geo.RECON_SUBSETS]
+        return {"subsets": subs,
+                "not_implemented": [s for s in self.cfg["subsets"] if s not in geo.RECON_SUBSETS] + ["dtu (Chamfer)"],
+                "alignment": "Sim(3) pred -> GT camera centres, Umeyama + RANSAC (10 iters, seed 42, median-NN "
+                             "inlier threshold), DA3 utils/pose_align.py align_poses_umeyama(ransac=True)",
+                "fusion": "DEVIATION from DA3 (Open3D TSDF + marching cubes + 1M mesh samples): per view depth "
+                          "resized nearest to the image size, x GT mask, x Sim(3) scale, > depth_trunc dropped, "
+                          "back-projected, voxel means at the TSDF voxel size, streamed view by view",
+                "thresholds_m": {s: DATASET_THRESHOLDS[s][0] for s in subs},
+                "down_sample_m": {s: DATASET_THRESHOLDS[s][1] for s in subs},
+                "depth_trunc_m": {s: geo.MAX_DEPTH[s] for s in subs},
+                "gt": "HiRoom fused_pcd points; ETH3D / 7Scenes meshes, 1M area-uniform samples (seed 0)",
+                "metric": "f1 = F-score at the threshold, strict <; mean over scenes"}
 
     def predict(self, model, video: Video) -> dict:
         files, _ = self._gt(video)
@@ -77,8 +146,9 @@ class DA3BenchPose(Benchmark):
             if img is None:
                 raise BadInput(f"unreadable image {f}")
             frames.append(img[:, :, ::-1])
-        out = model.forward(model.resize(frames), keys=("cam2world",))
-        return {"cam2world": out["cam2world"].astype(np.float32)}
+        keys = ("cam2world", "depth", "intrinsics") if self._recon(video) else ("cam2world",)
+        out = model.forward(model.resize(frames), keys=keys)
+        return {k: out[k].astype(np.float32) for k in keys}
 
     def _pred_cam2world(self, arrays) -> np.ndarray:
         if "cam2world" in arrays:
@@ -98,12 +168,40 @@ class DA3BenchPose(Benchmark):
         _, ext = self._gt(video)
         if c2w.shape[0] != ext.shape[0]:
             raise BadInput(f"{c2w.shape[0]} predicted cameras; DA3's sample of this scene has {ext.shape[0]} frames")
+        if self._recon(video):
+            for key in ("depth", "intrinsics"):  # absent: the pose is scored, the reconstruction fails
+                if key in arrays:
+                    a = check_array(arrays, key, (c2w.shape[0], None, None) if key == "depth" else (c2w.shape[0], 3, 3))
+                    if key == "depth" and min(a.shape[1:]) < 2:
+                        raise BadInput(f"depth has shape {a.shape}: maps of at least 2 x 2 expected")
 
     def score(self, video: Video, arrays) -> dict:
-        _, ext = self._gt(video)
+        files, ext = self._gt(video)
         m = pose_auc(self._pred_cam2world(arrays), invert_se3(ext), thresholds=(3, 30),
                      composition=str(self.cfg["composition"]), max_frames=-1)  # sampled before inference
-        return {"frames": int(ext.shape[0]), "auc_3": m["auc@3"], "auc_30": m["auc@30"], "num_pairs": m["num_pairs"]}
+        rec = {"frames": int(ext.shape[0]), "auc_3": m["auc@3"], "auc_30": m["auc@30"], "num_pairs": m["num_pairs"]}
+        if self._recon(video):
+            try:
+                rec["recon"] = self._score_recon(video, arrays, files, ext)
+            except (BadInput, ValueError, OSError, np.linalg.LinAlgError) as exc:
+                rec["recon_failed"] = f"{type(exc).__name__}: {exc}" if not isinstance(exc, BadInput) else str(exc)
+        return rec
+
+    def _score_recon(self, video: Video, arrays, files, ext) -> dict:
+        missing = [k for k in ("depth", "intrinsics") if k not in arrays]
+        if missing:
+            raise BadInput(f"prediction has no {' / '.join(missing)}: reconstruction needs depth and intrinsics")
+        try:
+            gt = geo.gt_points(self.root, video.subset, video.source)
+            geometry = geo.frame_geometry(self.root, video.subset, video.source, files)
+            points, scale = fuse_unposed(video.subset, geometry, arrays["depth"], arrays["intrinsics"],
+                                         self._pred_cam2world(arrays), invert_se3(ext))
+        except (FileNotFoundError, ValueError, OSError, struct_error) as exc:
+            raise BadInput(f"ground truth: {type(exc).__name__}: {exc}") from None
+        thresh, voxel = DATASET_THRESHOLDS[video.subset]
+        m = reconstruction_metrics(points, gt, threshold=thresh, down_sample=voxel)
+        return {"f1": m["fscore"], **{k: m[k] for k in RECON_METRICS[1:]}, "num_pred": m["num_pred"],
+                "num_gt": m["num_gt"], "sim3_scale": scale}
 
     def aggregate(self, records: list[dict]) -> dict:
         per = {}
@@ -113,7 +211,38 @@ class DA3BenchPose(Benchmark):
                 per[subset] = {k: float(np.mean([r[k] for r in rs])) for k in METRICS} | {"scenes": len(rs)}
         if per:
             per["average"] = {k: float(np.mean([v[k] for v in per.values()])) for k in METRICS}
-        return {str(self.cfg["composition"]): per}
+        out = {str(self.cfg["composition"]): per} if "pose" in self.modes else {}
+        if "recon_unposed" in self.modes:
+            rec = {}
+            for subset in self.cfg["subsets"]:
+                rs = [r["recon"] for r in records if r["subset"] == subset and "recon" in r]
+                if rs:  # DA3 _mean_of_dicts: plain mean over the scenes; no cross-dataset average
+                    rec[subset] = {k: float(np.mean([r[k] for r in rs])) for k in RECON_METRICS} | {"scenes": len(rs)}
+            out[RECON_ALIGNMENT] = rec
+        return out
+
+    def finalize(self, results: dict, records: list[dict]) -> None:
+        """A scene whose reconstruction failed is listed (stage ``reconstruction``) and makes the run
+        incomplete; per-subset reconstruction counts go beside the pose counts."""
+        if "recon_unposed" not in self.modes:
+            return
+        counts = {}
+        expected = [v for v in self.videos() if self._recon(v)]
+        for v in expected:
+            counts.setdefault(v.subset, {"expected": 0, "scored": 0})["expected"] += 1
+        for r in records:
+            if "recon" in r:
+                counts[r["subset"]]["scored"] += 1
+            elif "recon_failed" in r:
+                results["videos"]["failed"].append({"subset": r["subset"], "name": r["name"],
+                                                    "stage": "reconstruction", "reason": r["recon_failed"]})
+        results["videos"]["reconstruction"] = counts
+        if any(c["scored"] < c["expected"] for c in counts.values()):
+            results["incomplete"] = True
+            n = sum(c["scored"] for c in counts.values())
+            results["metrics_label"] = (f"INCOMPLETE: reconstruction over {n} of {len(expected)} scenes, pose over "
+                                        f"{results['videos']['scored']} of {results['videos']['expected']}; "
+                                        "not full-set numbers")
 
     def table(self, results: dict) -> str:
         paper = results.get("paper") or {}
@@ -121,6 +250,8 @@ class DA3BenchPose(Benchmark):
         counts = results["videos"]["per_subset"]
         lines = []
         for comp, per in results["metrics"].items():
+            if comp == RECON_ALIGNMENT:
+                continue
             lines += [f"## {paper.get('table', 'DA3Bench pose')}: AUC@3 / AUC@30 (x100), composition={comp}", "",
                       "| Model | " + " | ".join(order) + " | average |", "|---|" + "---|" * (len(order) + 1)]
             cells = ["ours (this run)"] + [f"{fmt(per.get(s, {}).get('auc_3'), digits=2)} / "
@@ -133,7 +264,34 @@ class DA3BenchPose(Benchmark):
                     lines.append("| " + " | ".join(cells) + " |")
             lines += ["", "Scenes scored: " + ", ".join(f"{s} {counts[s]['scored']}/{counts[s]['expected']}"
                                                       for s in order if s in counts), ""]
+        if RECON_ALIGNMENT in results["metrics"]:
+            lines += self._recon_table(results, paper)
         if paper.get("note"):
             lines += [str(paper["note"]), ""]
         return "\n".join(lines)
+
+    def _recon_table(self, results: dict, paper: dict) -> list[str]:
+        per = results["metrics"][RECON_ALIGNMENT]
+        counts = results["videos"].get("reconstruction", {})
+        cols = ["hiroom", "eth3d", "dtu", "7scenes", "scannetpp"]  # Table 2's order; DTU: Chamfer
+        lines = [f"## {paper.get('rec_table', 'DA3Bench unposed reconstruction')}: F1 x100 (DTU: Chamfer), "
+                 f"alignment={RECON_ALIGNMENT}, fusion=back-projection + voxel means (not DA3's TSDF)", "",
+                 "| Model | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+        ours = ["ours (this run)"]
+        for s in cols:
+            if s in geo.RECON_SUBSETS and s in self.cfg["subsets"]:
+                c = counts.get(s, {})
+                ours.append(fmt(per.get(s, {}).get("f1"), digits=2)
+                            + ("" if c.get("scored") == c.get("expected") else
+                               f" (INCOMPLETE {c.get('scored', 0)}/{c.get('expected', 0)})"))
+            else:
+                ours.append("not done" if s in ("dtu", "scannetpp") else "—")
+        lines.append("| " + " | ".join(ours) + " |")
+        for name, vals in (paper.get("rec_rows") or {}).items():
+            cells = [f"{name} (paper)"] + [
+                ("—" if s not in vals else f"{vals[s]['chamfer']:.3f}" if s == "dtu" else f"{vals[s]['f1']:.2f}")
+                for s in cols]
+            lines.append("| " + " | ".join(cells) + " |")
+        return lines + ["", "Scenes reconstructed: " + ", ".join(f"{s} {c['scored']}/{c['expected']}"
+                                                                for s, c in counts.items()), ""]
 
