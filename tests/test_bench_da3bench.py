@@ -99,7 +99,7 @@ def _release(root):
 
 def _args(root, pdir, out, *extra):
     return ["benchmark=da3bench", f"benchmark.root={root}", f"predictions={pdir}", f"out={out}",
-            "benchmark.workers=1", *extra]
+            "benchmark.workers=1", "benchmark.modes=[pose]", *extra]  # pose files only: no depth
 
 
 def test_oracle_scores_one_everywhere_and_a_known_angle(tmp_path):
@@ -153,6 +153,9 @@ def test_predict_half_writes_cameras_of_the_sampled_frames(tmp_path):
     res = evaluate.main(["benchmark=da3bench", f"benchmark.root={root}", "ckpt=none", "model=tiny", "device=cpu",
                          "benchmark.long_side=28", "benchmark.subsets=[7scenes]", f"out={out}", "benchmark.workers=1"])
     arrays = core.load_npz(out / "predictions/7scenes/heads.npz")
-    assert set(arrays) == {"cam2world"} and arrays["cam2world"].shape == (4, 4, 4)
+    assert set(arrays) == {"cam2world", "depth", "intrinsics"} and arrays["cam2world"].shape == (4, 4, 4)
+    assert arrays["depth"].shape[0] == 4 and arrays["intrinsics"].shape == (4, 3, 3)
     assert res["videos"]["scored"] == 1 and res["videos"]["expected"] == 7  # the other scenes: no data here
     assert 0.0 <= res["metrics"]["da3"]["7scenes"]["auc_30"] <= 1.0
+    fails = {f["name"]: f for f in res["videos"]["failed"]}
+    assert fails["heads"]["stage"] == "reconstruction" and "missing GT" in fails["heads"]["reason"]  # no mesh here

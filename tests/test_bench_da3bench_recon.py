@@ -226,7 +226,7 @@ def test_7scenes_mesh_gt_and_bad_inputs_per_scene(tmp_path):
     core.write_npz(pdir / "7scenes/heads.npz", {"cam2world": pred["cam2world"]})  # no depth
     core.write_npz(pdir / "7scenes/office.npz", {**pred, "depth": pred["depth"][:3]})  # wrong frame count
     core.write_npz(pdir / "7scenes/pumpkin.npz", {**pred, "cam2world": np.tile(np.eye(4, dtype=np.float32), (5, 1, 1))})
-    res = _run(root, pdir, out, "benchmark.subsets=[7scenes]")
+    res = _run(root, pdir, out, "benchmark.subsets=[7scenes]", "benchmark.gt_samples=200000")
     assert res["incomplete"] and core.exit_code(res) == 1
     rec = _rows(out)
     assert rec["chess"]["recon"]["f1"] == 1.0 and rec["chess"]["recon"]["overall"] < 0.02

@@ -5,6 +5,7 @@ root: null              # required: DA3's workspace/benchmark_dataset after `hf 
 subsets: [hiroom, eth3d, dtu64, 7scenes, scannetpp]   # Table 2's DTU pose column is DA3's dtu64 (pose-only DTU, 64 views)
 composition: da3        # da3: re-base on camera 0, pairs E_i^-1 E_j (DA3 compute_pose, this table) | vggt: E_i E_j^-1 (VGGT CO3D)
 modes: [pose, recon_unposed]   # DA3 eval.modes; recon_unposed: predictions also need depth (n,H,W) + intrinsics (n,3,3); HiRoom, ETH3D, 7Scenes only (ScanNet++ / DTU Chamfer not done)
+gt_samples: 1000000     # points sampled on a GT mesh (ETH3D, 7Scenes): DA3 *_SAMPLING_NUMBER
 max_frames: 100         # DA3 eval.max_frames: at most this many frames per scene, random.seed(42) sample, before inference (-1: all)
 long_side: 518          # predict half: frames resized like model.predict (long side 518, short side a multiple of 14)
 workers: null

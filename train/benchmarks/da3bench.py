@@ -135,7 +135,8 @@ class DA3BenchPose(Benchmark):
                 "thresholds_m": {s: DATASET_THRESHOLDS[s][0] for s in subs},
                 "down_sample_m": {s: DATASET_THRESHOLDS[s][1] for s in subs},
                 "depth_trunc_m": {s: geo.MAX_DEPTH[s] for s in subs},
-                "gt": "HiRoom fused_pcd points; ETH3D / 7Scenes meshes, 1M area-uniform samples (seed 0)",
+                "gt": f"HiRoom fused_pcd points; ETH3D / 7Scenes meshes, {int(self.cfg.get('gt_samples', geo.GT_SAMPLES))} "
+                      "area-uniform samples (seed 0; DA3: 1,000,000, Open3D sample_points_uniformly)",
                 "metric": "f1 = F-score at the threshold, strict <; mean over scenes"}
 
     def predict(self, model, video: Video) -> dict:
@@ -192,7 +193,7 @@ class DA3BenchPose(Benchmark):
         if missing:
             raise BadInput(f"prediction has no {' / '.join(missing)}: reconstruction needs depth and intrinsics")
         try:
-            gt = geo.gt_points(self.root, video.subset, video.source)
+            gt = geo.gt_points(self.root, video.subset, video.source, int(self.cfg.get("gt_samples", geo.GT_SAMPLES)))
             geometry = geo.frame_geometry(self.root, video.subset, video.source, files)
             points, scale = fuse_unposed(video.subset, geometry, arrays["depth"], arrays["intrinsics"],
                                          self._pred_cam2world(arrays), invert_se3(ext))
