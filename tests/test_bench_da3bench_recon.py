@@ -242,3 +242,17 @@ def test_7scenes_mesh_gt_and_bad_inputs_per_scene(tmp_path):
     # pose only: the same predictions score without reconstruction
     res = _run(root, pdir, tmp_path / "out2", "benchmark.subsets=[7scenes]", "benchmark.modes=[pose]")
     assert "ransac_umeyama_sim3" not in res["metrics"] and "reconstruction" not in res["protocol"]
+
+
+def test_da3s_own_mini_npz_scores_the_same(tmp_path):
+    """DA3's ``export_to_mini_npz`` (np.savez_compressed: depth rounded to 8 digits, conf,
+    extrinsics (n, 3, 4) w2c, intrinsics) is read as it is."""
+    root, pdir = tmp_path / "bench", tmp_path / "pred"
+    c2w = _hiroom(root, alias=False)
+    p = _prediction(c2w)
+    (pdir / "hiroom").mkdir(parents=True)
+    np.savez_compressed(pdir / "hiroom/x-y-s1.npz", depth=np.round(p["depth"], 8),
+                        conf=np.ones_like(p["depth"]), extrinsics=invert_se3(p["cam2world"].astype(np.float64))[:, :3],
+                        intrinsics=p["intrinsics"])
+    res = _run(root, pdir, tmp_path / "out", "benchmark.subsets=[hiroom]")
+    assert not res["incomplete"] and res["metrics"]["ransac_umeyama_sim3"]["hiroom"]["f1"] == 1.0
