@@ -147,3 +147,13 @@ def write_7scenes_recon(root: Path, scene: str, gt_depth: list[np.ndarray]):
     for i, dep in enumerate(gt_depth):
         write_image(d / f"frame-{i:06d}.color.png", *dep.shape)
         write_png16(d / f"frame-{i:06d}.depth.png", np.where(dep > 0, np.round(dep * 1000.0), 65535))
+
+
+def write_colmap_cameras_bin(path: Path, cameras: list[tuple[int, int, int, int, list[float]]]) -> None:
+    """COLMAP's ``cameras.bin``: uint64 count; per camera int32 id, int32 model id, uint64 width,
+    uint64 height, then the model's parameters as doubles (OPENCV = 4: fx fy cx cy k1 k2 p1 p2)."""
+    out = [struct.pack("<Q", len(cameras))]
+    for cid, model, w, h, params in cameras:
+        out.append(struct.pack("<iiQQ", cid, model, w, h) + struct.pack(f"<{len(params)}d", *params))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(b"".join(out))

@@ -167,8 +167,8 @@ def test_eth3d_masks_occlusion_and_gt_depth(tmp_path):
     occ = np.zeros((4, 6))
     occ[3, 5] = 1
     write_png16(d / "masks_for_images/dslr_images/DSC_0001.png", occ)
-    [(hw, mask)] = list(geo.frame_geometry(tmp_path, "eth3d", "office", [img]))
-    assert hw == (4, 6) and mask.sum() == 24 - 3 and not mask[0, 0] and not mask[1, 1] and not mask[3, 5]
+    [(hw, mask, via)] = list(geo.frame_geometry(tmp_path, "eth3d", "office", [img]))
+    assert via is None and hw == (4, 6) and mask.sum() == 24 - 3 and not mask[0, 0] and not mask[1, 1] and not mask[3, 5]
     gt[:] = 1
     (gt[:3]).tofile(d / "ground_truth_depth/dslr_images/DSC_0001.JPG")  # truncated
     with pytest.raises(ValueError, match="expected 4 x 6"):
@@ -190,7 +190,7 @@ def test_oracle_gives_f1_one_and_chamfer_zero_through_the_command(tmp_path):
     assert res["metrics"]["da3"]["hiroom"]["auc_3"] == pytest.approx(1.0)
     assert _rows(out)["x-y-s1"]["recon"]["sim3_scale"] == pytest.approx(1 / SIM_S, rel=1e-5)
     md = (out / "results.md").read_text()
-    assert "| ours (this run) | 100.00 | — | not done | — | not done |" in md and "89.89" in md
+    assert "| ours (this run) | 100.00 | — | not done | — | — |" in md and "89.89" in md
     assert "fusion" in res["protocol"]["reconstruction"] and "DEVIATION" in res["protocol"]["reconstruction"]["fusion"]
 
     # without the aliasing mask the garbage depth (50 m) is fused: precision drops
@@ -256,3 +256,38 @@ def test_da3s_own_mini_npz_scores_the_same(tmp_path):
                         intrinsics=p["intrinsics"])
     res = _run(root, pdir, tmp_path / "out", "benchmark.subsets=[hiroom]")
     assert not res["incomplete"] and res["metrics"]["ransac_umeyama_sim3"]["hiroom"]["f1"] == 1.0
+
+
+def test_scannetpp_fuses_at_768x1024_and_crops_to_the_gt_box(tmp_path):
+    from .da3bench_files import write_colmap_cameras_bin, write_scannetpp
+    root, pdir = tmp_path / "bench", tmp_path / "pred"
+    c2w = _gt_c2w()[:3]  # 3 views of 768 x 1024 keep the test short
+    write_scannetpp(root, "09c1414f1b", invert_se3(c2w))  # images.bin: every frame on camera 1
+    d = root / "scannetpp/09c1414f1b"
+    write_colmap_cameras_bin(d / "merge_dslr_iphone/colmap/sparse_render_rgb/cameras.bin",
+                             [(1, 4, 96, 72, [80.0, 80.0, 48.0, 36.0, 0.1, 0.0, 0.0, 0.0])])
+    k_render = np.array([[100.0, 0, 128], [0, 100.0, 96], [0, 0, 1]])  # render_depth at 192 x 256
+    v, u = np.mgrid[0:192, 0:256]
+    for i, t in enumerate(c2w):
+        if i == 0:
+            continue  # no GT depth for view 0: unmasked, its whole 7.7 m x 5.8 m footprint is fused
+        x = (u - k_render[0, 2]) / 100.0 * Z0 + t[0, 3]
+        y = (v - k_render[1, 2]) / 100.0 * Z0 + t[1, 3]
+        inside = (np.abs(x) <= 0.03 * KX) & (np.abs(y) <= 0.03 * KY)
+        write_png16(d / f"merge_dslr_iphone/render_depth/frame_{i * 10:06d}.png", np.where(inside, 3000, 0))
+    rect = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * [0.03 * KX, 0.03 * KY]
+    (d / "scans").mkdir(parents=True)
+    write_ply(d / "scans/mesh_aligned_0.05.ply", np.c_[rect, np.full(4, Z0)], np.array([[0, 1, 2], [0, 2, 3]]))
+    p = _prediction(c2w)
+    p["intrinsics"][:] = np.diag([400 / 32, 400 / 32, 1.0]) @ [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    p["intrinsics"][:, :2, 2] = [16, 12]  # x 32 at 1024 x 768: fx = 400, cx = 512, cy = 384
+    core.write_npz(pdir / "scannetpp/09c1414f1b.npz", p)
+    res = _run(root, pdir, tmp_path / "out", "benchmark.subsets=[scannetpp]", "benchmark.gt_samples=200000")
+    r = _rows(tmp_path / "out")["09c1414f1b"]["recon"]
+    # view 0 is kept only inside the GT box + 0.1 m: precision = the share of that area within the
+    # 0.05 m threshold of the rectangle (uncropped, its 44 m2 footprint would give ~0.03)
+    w, h = 2 * 0.03 * KX, 2 * 0.03 * KY
+    assert r["recall"] == 1.0
+    assert r["precision"] == pytest.approx((w + 0.1) * (h + 0.1) / ((w + 0.2) * (h + 0.2)), abs=0.03)
+    assert r["num_pred"] <= 1.05 * (w + 0.2) * (h + 0.2) / 0.02**2  # 2 cm voxels inside the box only
+    assert res["videos"]["reconstruction"]["scannetpp"] == {"expected": 20, "scored": 1}

@@ -27,8 +27,8 @@ Unposed reconstruction (Table 2, "Rec." columns; ``modes`` has ``recon_unposed``
   and down-sampling voxel; ``f1`` (= fscore) per scene, mean over scenes, under
   ``metrics["ransac_umeyama_sim3"]``. A scene whose reconstruction cannot be scored keeps its pose
   score and is listed as failed (stage ``reconstruction``): the run is then incomplete.
-* Implemented for HiRoom, ETH3D, 7Scenes. NOT done: ScanNet++ reconstruction and DTU's Chamfer
-  (its own 22-scene release, MVSNet ObsMask protocol).
+* Implemented for HiRoom, ETH3D, 7Scenes, ScanNet++ (fused at 768 x 1024, cropped to the GT box
+  + 0.1 m). NOT done: DTU's Chamfer (its own 22-scene release, MVSNet ObsMask protocol).
 
 For ``scannetpp`` DA3 undistorts and crops the iPhone frames before inference; the predict half
 here feeds the stored frames unchanged (the score half is unaffected).
@@ -59,14 +59,19 @@ ROWS_PER_CHUNK = 512  # back-projection chunk (an ETH3D DSLR view has 24 M pixel
 
 def fuse_unposed(subset: str, geometry, depth, intrinsics, pred_c2w, gt_c2w) -> tuple[np.ndarray, float]:
     """DA3's unposed fusion, streamed: (fused points, Sim(3) scale). ``geometry`` yields
-    ((H, W), GT validity mask or None) per frame."""
+    ((H, W) fused size, GT validity mask or None, intermediate nearest-resize size or None) per frame."""
     sim = da3_ransac_sim3(gt_c2w, pred_c2w)
     aligned = apply_sim3_to_poses(sim, pred_c2w)
     _, voxel = DATASET_THRESHOLDS[subset]  # TSDF voxel_length = the evaluation voxel for these sets
     acc = VoxelMeans(voxel)
     model_h, model_w = depth.shape[1:]
-    for i, ((h, w), mask) in enumerate(geometry):
-        d = cv2.resize(np.asarray(depth[i], np.float32), (w, h), interpolation=cv2.INTER_NEAREST)
+    for i, ((h, w), mask, via) in enumerate(geometry):
+        d = np.asarray(depth[i], np.float32)
+        if via is None:
+            d = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST)
+        else:  # ScanNet++: nearest to the camera's size, then linear to the fusion size
+            d = cv2.resize(cv2.resize(d, via[::-1], interpolation=cv2.INTER_NEAREST), (w, h),
+                           interpolation=cv2.INTER_LINEAR)
         d = np.where(np.isfinite(d), d, 0.0)
         if mask is not None:
             d = d * mask
@@ -135,7 +140,9 @@ class DA3BenchPose(Benchmark):
                 "thresholds_m": {s: DATASET_THRESHOLDS[s][0] for s in subs},
                 "down_sample_m": {s: DATASET_THRESHOLDS[s][1] for s in subs},
                 "depth_trunc_m": {s: geo.MAX_DEPTH[s] for s in subs},
-                "gt": f"HiRoom fused_pcd points; ETH3D / 7Scenes meshes, {int(self.cfg.get('gt_samples', geo.GT_SAMPLES))} "
+                "scannetpp": "depth nearest to the COLMAP camera size, linear to 768 x 1024; prediction cropped "
+                             "to the GT box + 0.1 m (DA3 eval3d)",
+                "gt": f"HiRoom fused_pcd points; ETH3D / 7Scenes / ScanNet++ meshes, {int(self.cfg.get('gt_samples', geo.GT_SAMPLES))} "
                       "area-uniform samples (seed 0; DA3: 1,000,000, Open3D sample_points_uniformly)",
                 "metric": "f1 = F-score at the threshold, strict <; mean over scenes"}
 
@@ -200,6 +207,9 @@ class DA3BenchPose(Benchmark):
         except (FileNotFoundError, ValueError, OSError, struct_error) as exc:
             raise BadInput(f"ground truth: {type(exc).__name__}: {exc}") from None
         thresh, voxel = DATASET_THRESHOLDS[video.subset]
+        margin = geo.AABB_MARGIN.get(video.subset)
+        if margin is not None:  # ScanNet++ eval3d: only the prediction inside the GT box (+ margin)
+            points = points[((points >= gt.min(0) - margin) & (points <= gt.max(0) + margin)).all(1)]
         m = reconstruction_metrics(points, gt, threshold=thresh, down_sample=voxel)
         return {"f1": m["fscore"], **{k: m[k] for k in RECON_METRICS[1:]}, "num_pred": m["num_pred"],
                 "num_gt": m["num_gt"], "sim3_scale": scale}
@@ -286,7 +296,7 @@ class DA3BenchPose(Benchmark):
                             + ("" if c.get("scored") == c.get("expected") else
                                f" (INCOMPLETE {c.get('scored', 0)}/{c.get('expected', 0)})"))
             else:
-                ours.append("not done" if s in ("dtu", "scannetpp") else "—")
+                ours.append("not done" if s == "dtu" else "—")
         lines.append("| " + " | ".join(ours) + " |")
         for name, vals in (paper.get("rec_rows") or {}).items():
             cells = [f"{name} (paper)"] + [

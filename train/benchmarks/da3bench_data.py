@@ -84,8 +84,9 @@ def _w2c(q, t) -> np.ndarray:
     return se3(quat_wxyz_to_matrix(q), np.asarray(t, np.float64))
 
 
-def read_colmap_images(model_dir) -> dict[str, np.ndarray]:
-    """{image name: 4x4 w2c} of a COLMAP model folder (``images.bin`` or ``images.txt``)."""
+def read_colmap_images(model_dir, camera_ids: bool = False) -> dict:
+    """{image name: 4x4 w2c} of a COLMAP model folder (``images.bin`` or ``images.txt``);
+    ``camera_ids``: {image name: (4x4 w2c, camera id)}."""
     model_dir = Path(model_dir)
     out = {}
     if (model_dir / "images.bin").exists():
@@ -100,7 +101,7 @@ def read_colmap_images(model_dir) -> dict[str, np.ndarray]:
             off = end + 1
             (npts,) = struct.unpack_from("<Q", raw, off)
             off += 8 + npts * 24  # x, y (double) and point3D id (int64) per 2D point
-            out[name] = _w2c(vals[0:4], vals[4:7])
+            out[name] = (_w2c(vals[0:4], vals[4:7]), int(vals[7])) if camera_ids else _w2c(vals[0:4], vals[4:7])
         return out
     f = model_dir / "images.txt"
     if not f.exists():
@@ -109,7 +110,37 @@ def read_colmap_images(model_dir) -> dict[str, np.ndarray]:
     for ln in lines[0::2]:  # COLMAP text: a pose line, then a (possibly empty) 2D-points line
         parts = ln.split()
         if len(parts) >= 10:
-            out[parts[9]] = _w2c([float(v) for v in parts[1:5]], [float(v) for v in parts[5:8]])
+            e = _w2c([float(v) for v in parts[1:5]], [float(v) for v in parts[5:8]])
+            out[parts[9]] = (e, int(parts[8])) if camera_ids else e
+    return out
+
+
+# COLMAP camera model id -> number of parameters (colmap/src/colmap/sensor/models.h)
+COLMAP_MODEL_PARAMS = {0: 3, 1: 4, 2: 4, 3: 5, 4: 8, 5: 8, 6: 12, 7: 5, 8: 4, 9: 5, 10: 12}
+
+
+def read_colmap_camera_sizes(model_dir) -> dict[int, tuple[int, int]]:
+    """{camera id: (height, width)} of a COLMAP model folder (``cameras.bin`` or ``cameras.txt``)."""
+    model_dir = Path(model_dir)
+    out = {}
+    if (model_dir / "cameras.bin").exists():
+        raw = (model_dir / "cameras.bin").read_bytes()
+        (n,) = struct.unpack_from("<Q", raw, 0)
+        off = 8
+        for _ in range(n):
+            cid, model, w, h = struct.unpack_from("<iiQQ", raw, off)
+            if model not in COLMAP_MODEL_PARAMS:
+                raise ValueError(f"unknown COLMAP camera model id {model}")
+            off += struct.calcsize("<iiQQ") + 8 * COLMAP_MODEL_PARAMS[model]
+            out[cid] = (int(h), int(w))
+        return out
+    f = model_dir / "cameras.txt"
+    if not f.exists():
+        raise FileNotFoundError(f"no cameras.bin or cameras.txt in {model_dir}")
+    for ln in f.read_text().splitlines():
+        parts = ln.split()
+        if len(parts) >= 4 and not ln.startswith("#"):
+            out[int(parts[0])] = (int(parts[3]), int(parts[2]))
     return out
 
 

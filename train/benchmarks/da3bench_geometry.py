@@ -12,13 +12,17 @@ Depth Anything 3's benchmark reads it (``DA3:src/depth_anything_3/bench/datasets
   - ``eth3d``: mask = not ``masks_for_images/dslr_images/<stem>.png`` == 1 and
     ``ground_truth_depth/dslr_images/<name>`` (raw float32, H x W; all ones if absent) not 0 / inf;
   - ``7scenes``: mask = ``frame-*.depth.png`` (uint16 mm, 65535 invalid) > 0.
+  - ``scannetpp``: DA3 fuses at 768 x 1024: the predicted depth goes nearest to the COLMAP
+    camera's size (``colmap/sparse_render_rgb/cameras.*``), then linear to 1024 x 768; mask =
+    ``merge_dslr_iphone/render_depth/<frame>.png`` (uint16 mm) resized linear to 1024 x 768, > 0.
 * the GT cloud (:func:`gt_points`): HiRoom ``hiroom/fused_pcd/<a-b-c>.ply`` (points); ETH3D
-  ``eth3d/<scene>/combined_mesh.ply`` and 7Scenes ``7scenes/7Scenes/meshes/<scene>.ply`` (meshes,
-  1,000,000 points sampled uniformly on the surface as DA3's ``sample_points_from_mesh``).
+  ``eth3d/<scene>/combined_mesh.ply``, 7Scenes ``7scenes/7Scenes/meshes/<scene>.ply`` and
+  ScanNet++ ``scannetpp/<scene>/scans/mesh_aligned_0.05.ply`` (meshes, 1,000,000 points sampled
+  uniformly on the surface as DA3's ``sample_points_from_mesh``). ScanNet++'s prediction is then
+  cropped to the GT cloud's bounding box grown by 0.1 m (``eval3d``; :data:`AABB_MARGIN`).
 
-Not here: ScanNet++ (DA3 undistorts and crops the iPhone frames, fuses at 768 x 1024 and crops the
-prediction to the GT mesh's bounding box) and DTU (a separate 22-scene MVSNet release, fused by
-multi-view consistency, scored with the ObsMask / Plane Chamfer protocol).
+Not here: DTU (a separate 22-scene MVSNet release, fused by multi-view consistency, scored with
+the ObsMask / Plane Chamfer protocol).
 """
 
 from __future__ import annotations
@@ -34,9 +38,11 @@ from train.metrics.reconstruction import sample_mesh_surface
 from . import da3bench_data as d3
 from .ply import read_ply
 
-RECON_SUBSETS = ("hiroom", "eth3d", "7scenes")
+RECON_SUBSETS = ("hiroom", "eth3d", "7scenes", "scannetpp")
 # TSDF depth_trunc per dataset (DA3 constants *_MAX_DEPTH): fused depth beyond it is dropped
-MAX_DEPTH = {"hiroom": 10000.0, "eth3d": 100000.0, "7scenes": 1000000.0}
+MAX_DEPTH = {"hiroom": 10000.0, "eth3d": 100000.0, "7scenes": 1000000.0, "scannetpp": 5.0}
+SCANNETPP_HW = (768, 1024)  # SCANNETPP_INPUT_H / _W: the fusion resolution
+AABB_MARGIN = {"scannetpp": 0.1}  # eval3d: prediction cropped to the GT box grown by this (m)
 GT_SAMPLES = 1_000_000  # *_SAMPLING_NUMBER: points sampled from a GT mesh
 
 
@@ -60,14 +66,30 @@ def _read_u16(path: Path) -> np.ndarray | None:
 
 
 def frame_geometry(root, subset: str, scene: str, files: list[Path]):
-    """Yield ((H, W), valid mask or None) for each frame file, one at a time."""
+    """Yield ((H, W) fused size, valid mask or None, (H, W) of the nearest resize before a linear
+    one to the fused size, or None) for each frame file, one at a time."""
     root = Path(root)
-    scene_dir = {"eth3d": root / "eth3d" / scene, "hiroom": root / "hiroom/data" / scene}.get(subset)
+    scene_dir = {"eth3d": root / "eth3d" / scene, "hiroom": root / "hiroom/data" / scene,
+                 "scannetpp": root / "scannetpp" / scene / "merge_dslr_iphone"}.get(subset)
     if subset not in RECON_SUBSETS:
         raise ValueError(f"DA3Bench reconstruction of {subset!r} is not implemented (only {RECON_SUBSETS})")
+    if subset == "scannetpp":
+        model = scene_dir / "colmap/sparse_render_rgb"
+        cams, sizes = d3.read_colmap_images(model, camera_ids=True), d3.read_colmap_camera_sizes(model)
     for f in files:
         f = Path(f)
-        hw = image_size(f)
+        via = None
+        if subset == "scannetpp":
+            hw = SCANNETPP_HW
+            cid = cams[f.relative_to(scene_dir / "images").as_posix()][1]
+            if cid not in sizes:
+                raise ValueError(f"{f.name}: camera {cid} absent from the COLMAP cameras")
+            via = sizes[cid]
+            depth = _read_u16(scene_dir / "render_depth" / f"{f.name[:-4]}.png")
+            mask = None if depth is None else cv2.resize(
+                depth.astype(np.float64) / 1000.0, hw[::-1], interpolation=cv2.INTER_LINEAR) > 0
+        else:
+            hw = image_size(f)
         if subset == "hiroom":
             mask = None
             depth = _read_u16(scene_dir / "depth" / f"{f.name.split('.')[0]}.png")
@@ -94,7 +116,7 @@ def frame_geometry(root, subset: str, scene: str, files: list[Path]):
             mask = ~occluded & (gt != 0) & np.isfinite(gt)
         if mask is not None and mask.shape != hw:
             raise ValueError(f"{f.name}: GT mask is {mask.shape}, image is {hw}")
-        yield hw, mask
+        yield hw, mask, via
 
 
 def gt_points(root, subset: str, scene: str, samples: int = GT_SAMPLES, seed: int = 0) -> np.ndarray:
@@ -104,7 +126,8 @@ def gt_points(root, subset: str, scene: str, samples: int = GT_SAMPLES, seed: in
         verts, _ = read_ply(_exists(root / "hiroom/fused_pcd" / f"{d3.scene_name('hiroom', scene)}.ply"))
         return verts
     path = {"eth3d": root / "eth3d" / scene / "combined_mesh.ply",
-            "7scenes": root / "7scenes/7Scenes/meshes" / f"{scene}.ply"}.get(subset)
+            "7scenes": root / "7scenes/7Scenes/meshes" / f"{scene}.ply",
+            "scannetpp": root / "scannetpp" / scene / "scans/mesh_aligned_0.05.ply"}.get(subset)
     if path is None:
         raise ValueError(f"DA3Bench reconstruction of {subset!r} is not implemented (only {RECON_SUBSETS})")
     verts, faces = read_ply(_exists(path))

@@ -173,11 +173,17 @@ class VoxelMeans:
         keys = np.concatenate([self._keys, np.floor(p / self.voxel).astype(np.int64)])
         sums = np.concatenate([self._sums, p])
         counts = np.concatenate([self._counts, np.ones(len(p), np.int64)])
-        packed = np.ascontiguousarray(keys).view(np.dtype((np.void, 24))).ravel()
-        _, first, inv = np.unique(packed, return_index=True, return_inverse=True)
+        off, mask = 1 << 20, (1 << 21) - 1
+        if np.abs(keys).max(initial=0) < off:  # one int64 per voxel: a fast 1-D sort
+            packed = ((keys[:, 0] + off) << 42) | ((keys[:, 1] + off) << 21) | (keys[:, 2] + off)
+            uniq, inv = np.unique(packed, return_inverse=True)
+            self._keys = np.stack([(uniq >> 42) & mask, (uniq >> 21) & mask, uniq & mask], axis=1) - off
+        else:  # a cloud over a million voxels wide: compare the three indices as bytes
+            packed = np.ascontiguousarray(keys).view(np.dtype((np.void, 24))).ravel()
+            uniq, inv = np.unique(packed, return_inverse=True)
+            self._keys = np.frombuffer(uniq.tobytes(), np.int64).reshape(-1, 3)
         inv = inv.reshape(-1)
-        m = len(first)
-        self._keys = keys[first]
+        m = len(uniq)
         self._sums = np.stack([np.bincount(inv, weights=sums[:, i], minlength=m) for i in range(3)], axis=1)
         self._counts = np.bincount(inv, weights=counts, minlength=m).astype(np.int64)
 
