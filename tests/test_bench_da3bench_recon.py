@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline.geometry import invert_se3, se3
+from pipeline.geometry import invert_se3, se3, umeyama
 from train import evaluate
 from train.benchmarks import core
 from train.benchmarks import da3bench_geometry as geo
@@ -291,3 +291,23 @@ def test_scannetpp_fuses_at_768x1024_and_crops_to_the_gt_box(tmp_path):
     assert r["precision"] == pytest.approx((w + 0.1) * (h + 0.1) / ((w + 0.2) * (h + 0.2)), abs=0.03)
     assert r["num_pred"] <= 1.05 * (w + 0.2) * (h + 0.2) / 0.02**2  # 2 cm voxels inside the box only
     assert res["videos"]["reconstruction"]["scannetpp"] == {"expected": 20, "scored": 1}
+
+
+def test_sim3_matches_evo_posepath_align():
+    """DA3 fits each Sim(3) with evo's ``PosePath3D.align(correct_scale=True)``; no outliers and
+    noise: the RANSAC refit on all inliers equals evo's fit (crosscheck extra; skipped without evo)."""
+    trajectory = pytest.importorskip("evo.core.trajectory")
+    rng = np.random.default_rng(5)
+    gt = np.tile(np.eye(4), (30, 1, 1))
+    gt[:, :3, :3] = Rotation.random(30, random_state=1).as_matrix()
+    gt[:, :3, 3] = rng.normal(size=(30, 3))
+    est = gt.copy()
+    est[:, :3, 3] = ((gt[:, :3, 3] - SIM_T) @ SIM_R) / SIM_S + rng.normal(size=(30, 3)) * 1e-3
+    path = trajectory.PosePath3D(poses_se3=list(est))
+    r, t, s = path.align(trajectory.PosePath3D(poses_se3=list(gt)), correct_scale=True)
+    ours = umeyama(est[:, :3, 3], gt[:, :3, 3], with_scale=True)
+    assert ours.scale == pytest.approx(s, rel=1e-12)
+    np.testing.assert_allclose(ours.rotation, r, atol=1e-12)
+    np.testing.assert_allclose(ours.translation, t, atol=1e-12)
+    sim = da3_ransac_sim3(gt, est)
+    assert sim.scale == pytest.approx(s, rel=1e-3)
