@@ -147,7 +147,7 @@ class VoxelMeans:
     per occupied voxel is kept (grid anchored at the world origin, voxel edge ``voxel``), so a
     scene's memory is bounded by its occupied voxels, not by the number of views."""
 
-    def __init__(self, voxel: float, flush_points: int = 4_000_000):
+    def __init__(self, voxel: float, flush_points: int = 1_000_000):
         if not voxel > 0:
             raise ValueError(f"voxel must be > 0, got {voxel}")
         self.voxel, self.flush_points = float(voxel), int(flush_points)
