@@ -214,13 +214,15 @@ def test_7scenes_mesh_gt_and_bad_inputs_per_scene(tmp_path):
     c2w = _gt_c2w()
     rect = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * [0.03 * KX, 0.03 * KY]
     mesh = (np.c_[rect, np.full(4, Z0)], np.array([[0, 1, 2], [0, 2, 3]]))
-    for s in ("chess", "fire", "heads", "office", "pumpkin"):
+    for s in ("chess", "fire", "heads", "office", "pumpkin", "redkitchen"):
         write_7scenes(root, s, invert_se3(c2w))
         write_7scenes_recon(root, s, _gt_depth(c2w))
         if s != "fire":
             (root / "7scenes/7Scenes/meshes").mkdir(parents=True, exist_ok=True)
             write_ply(root / f"7scenes/7Scenes/meshes/{s}.ply", *mesh)
+    write_png16(root / "7scenes/7Scenes/redkitchen/seq-01/frame-000001.depth.png", np.ones((10, 10)))  # wrong size
     pred = _prediction(c2w)
+    core.write_npz(pdir / "7scenes/redkitchen.npz", pred)
     core.write_npz(pdir / "7scenes/chess.npz", pred)
     core.write_npz(pdir / "7scenes/fire.npz", pred)  # no GT mesh
     core.write_npz(pdir / "7scenes/heads.npz", {"cam2world": pred["cam2world"]})  # no depth
@@ -232,8 +234,9 @@ def test_7scenes_mesh_gt_and_bad_inputs_per_scene(tmp_path):
     assert rec["chess"]["recon"]["f1"] == 1.0 and rec["chess"]["recon"]["overall"] < 0.02
     assert "missing GT" in rec["fire"]["recon_failed"] and rec["fire"]["auc_3"] == pytest.approx(1.0)
     assert "no depth / intrinsics" in rec["heads"]["recon_failed"]
+    assert rec["redkitchen"]["recon_failed"].startswith("ground truth: ValueError: frame-000001.color.png: GT mask is")
     assert "depth has shape (3, 24, 32), expected (5, *, *)" in rec["office"]["reason"]
-    assert "coincide" in rec["pumpkin"]["recon_failed"]
+    assert rec["pumpkin"]["recon_failed"].startswith("ValueError: the predicted camera centres all coincide")
     failed = {(f["name"], f["stage"]) for f in res["videos"]["failed"]}
     assert {("fire", "reconstruction"), ("heads", "reconstruction"), ("pumpkin", "reconstruction")} <= failed
     assert res["videos"]["reconstruction"]["7scenes"] == {"expected": 7, "scored": 1}

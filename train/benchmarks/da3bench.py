@@ -199,13 +199,20 @@ class DA3BenchPose(Benchmark):
         missing = [k for k in ("depth", "intrinsics") if k not in arrays]
         if missing:
             raise BadInput(f"prediction has no {' / '.join(missing)}: reconstruction needs depth and intrinsics")
+        gt_errors = (FileNotFoundError, ValueError, OSError, struct_error)
+
+        def frames():  # read lazily, one view at a time; its errors are the ground truth's
+            try:
+                yield from geo.frame_geometry(self.root, video.subset, video.source, files)
+            except gt_errors as exc:
+                raise BadInput(f"ground truth: {type(exc).__name__}: {exc}") from None
+
         try:
             gt = geo.gt_points(self.root, video.subset, video.source, int(self.cfg.get("gt_samples", geo.GT_SAMPLES)))
-            geometry = geo.frame_geometry(self.root, video.subset, video.source, files)
-            points, scale = fuse_unposed(video.subset, geometry, arrays["depth"], arrays["intrinsics"],
-                                         self._pred_cam2world(arrays), invert_se3(ext))
-        except (FileNotFoundError, ValueError, OSError, struct_error) as exc:
+        except gt_errors as exc:
             raise BadInput(f"ground truth: {type(exc).__name__}: {exc}") from None
+        points, scale = fuse_unposed(video.subset, frames(), arrays["depth"], arrays["intrinsics"],
+                                     self._pred_cam2world(arrays), invert_se3(ext))  # alignment errors: ValueError
         thresh, voxel = DATASET_THRESHOLDS[video.subset]
         margin = geo.AABB_MARGIN.get(video.subset)
         if margin is not None:  # ScanNet++ eval3d: only the prediction inside the GT box (+ margin)
