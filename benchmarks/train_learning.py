@@ -38,7 +38,7 @@ from pipeline.job import run_job
 from pipeline.synthetic import write_sample_dataset
 from train import config as train_config
 from train.run import main_plain
-from train.validate import evaluate, val_batches
+from train.validate import val_batches, validation_metrics
 
 
 def make_shards(out: Path, train_scenes: int, val_scenes: int, size: int = 112, scene: dict | None = None) -> Path:
@@ -140,7 +140,7 @@ def held_out_epe(model_cfg: dict, run_dir: Path, root: Path, clips: int, size: i
     state = load_latest(run_dir / "checkpoints")
     if state is not None:
         model.load_state_dict(state["model"])
-    return evaluate(model, val_batches(root / "kubric" / "validation", clips, 8, size, size), "cpu")
+    return validation_metrics(model, val_batches(root / "kubric" / "validation", clips, 8, size, size), "cpu")
 
 
 def diagnose(model_cfg: dict, run_dir: Path, root: Path, clips: int, size: int) -> dict:

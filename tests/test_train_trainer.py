@@ -33,9 +33,12 @@ def test_resume_is_exact_across_epochs_and_stages(root, tmp_path):
     assert [m["step"] for m in _metrics(tmp_path / "resumed")] == [1, 2, 3, 4, 5]
     main_plain(smoke_config(root, tmp_path / "resumed", "trainer.max_steps=10", *extra))
     state = checkpointing.load_latest(tmp_path / "resumed" / "checkpoints")
-    assert state["step"] == 10 and state["stage"] == "II" and state["data_position"] == {
-        "epoch": 0, "batch": 2, "lanes": 2, "world_size": 1, "epoch_data_errors": 0}
-    assert {"model", "optimizer", "rng", "schedule", "counters"} <= set(state)
+    assert state["train_state"] == {"step": 10, "stage_index": 1, "stage": "II", "stage_step": 2,
+                                    "stage_done": False, "counters": {"nan_skips": 0, "data_errors": 0},
+                                    "epoch_data_errors": 0}
+    assert state["data_position"] == {"epoch": 0, "batch": 2, "lanes": 2, "world_size": 1}
+    assert state["schedule"] == {"steps_per_epoch": 4, "total_steps": 4, "epochs": 1.0}
+    assert {"format", "model", "optimizer", "train_state", "data_position", "schedule", "rng", "path"} == set(state)
     kept = checkpointing.list_checkpoints(tmp_path / "resumed" / "checkpoints")
     assert [p.name for p in kept] == ["step-00000005.pt", "step-00000008.pt", "step-00000010.pt"]
     main_plain(smoke_config(root, tmp_path / "resumed", "trainer.max_steps=14", *extra))
@@ -157,9 +160,36 @@ def test_resume_is_exact_with_corrupt_shards(root, tmp_path):
         main_plain(smoke_config(data, tmp_path / "straight", "trainer.max_steps=7", *extra))
         main_plain(smoke_config(data, tmp_path / "resumed", "trainer.max_steps=6", *extra))
     state = checkpointing.load_latest(tmp_path / "resumed" / "checkpoints")
-    assert state["data_position"]["batch"] == 2 and state["data_position"]["epoch_data_errors"] > 0
+    assert state["data_position"]["batch"] == 2 and state["train_state"]["epoch_data_errors"] > 0
     with pytest.warns(UserWarning, match="skipping unreadable"):
         main_plain(smoke_config(data, tmp_path / "resumed", "trainer.max_steps=7", *extra))
     a, b = _metrics(tmp_path / "straight"), _metrics(tmp_path / "resumed")
     keys = ["loss", "dense_fg", "dense_bg", "lr", "grad_norm", "data_errors"]
     assert [[m[k] for k in keys] for m in a] == [[m[k] for k in keys] for m in b]
+
+
+def _to_flat_layout(path) -> None:
+    """Rewrite a checkpoint in the layout the trainer wrote before its state became components:
+    train state's fields at the top level, the epoch's data errors inside data_position, `epoch`."""
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    train_state, position = state.pop("train_state"), state.pop("data_position")
+    flat = {k: train_state[k] for k in ("step", "stage_index", "stage", "stage_step", "stage_done", "counters")}
+    state.update(flat, epoch=position["epoch"],
+                 data_position={**position, "epoch_data_errors": train_state["epoch_data_errors"]})
+    torch.save(state, path)
+
+
+def test_a_checkpoint_of_the_earlier_flat_layout_still_resumes_exactly(root, tmp_path):
+    main_plain(smoke_config(root, tmp_path / "straight", "trainer.max_steps=3", *FAST))
+    main_plain(smoke_config(root, tmp_path / "resumed", "trainer.max_steps=2", *FAST))
+    folder = tmp_path / "resumed" / "checkpoints"
+    components = checkpointing.load_latest(folder)
+    _to_flat_layout(checkpointing.list_checkpoints(folder)[-1])
+    assert "train_state" not in torch.load(checkpointing.list_checkpoints(folder)[-1], weights_only=True)
+    legacy = checkpointing.load_latest(folder)
+    assert legacy["train_state"] == components["train_state"]
+    assert legacy["data_position"] == components["data_position"]
+    main_plain(smoke_config(root, tmp_path / "resumed", "trainer.max_steps=3", *FAST))
+    a, b = _metrics(tmp_path / "straight"), _metrics(tmp_path / "resumed")
+    assert [m["step"] for m in b] == [1, 2, 3]
+    assert [(m["loss"], m["grad_norm"], m["lr"]) for m in a] == [(m["loss"], m["grad_norm"], m["lr"]) for m in b]

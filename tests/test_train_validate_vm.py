@@ -7,7 +7,7 @@ import torch
 
 from model import build_model
 from train import targets
-from train.validate import evaluate, val_batches
+from train.validate import val_batches, validation_metrics
 
 from .test_train_support import sample_shards
 
@@ -24,7 +24,7 @@ def _shards(root):
 
 def test_validation_reports_finite_vm(root):
     torch.manual_seed(0)
-    res = evaluate(build_model("tiny"), val_batches(_shards(root), 2, 6, 56, 56), "cpu")
+    res = validation_metrics(build_model("tiny"), val_batches(_shards(root), 2, 6, 56, 56), "cpu")
     assert res["clips"] == 2
     for key in ("vm", "vm_edge_filtered", "vm_bg"):
         assert math.isfinite(res[key]) and res[key] >= 0, key
@@ -71,12 +71,12 @@ def test_vm_of_rigid_and_stretched_predictions(root):
             per_clip.append(_Stub(_stretched_tracks(tg, l), tg["depth"]))
         stubs[l] = per_clip
 
-    rigid = evaluate(_Seq(stubs[1.0]), batches, "cpu")
+    rigid = validation_metrics(_Seq(stubs[1.0]), batches, "cpu")
     assert rigid["clips"] == 2
     assert rigid["vm_segments"] >= 1
     assert rigid["vm"] < 1e-5 and rigid["vm_edge_filtered"] < 1e-5 and rigid["vm_bg"] < 1e-5
     assert rigid["epe"] < 1e-5 and rigid["abs_rel"] < 1e-6
-    stretched = evaluate(_Seq(stubs[1.2]), batches, "cpu")
+    stretched = validation_metrics(_Seq(stubs[1.2]), batches, "cpu")
     expected = abs(1.2**2 - 1) / 3
     assert stretched["vm"] == pytest.approx(expected, rel=1e-4)
     assert stretched["vm_edge_filtered"] == pytest.approx(expected, rel=1e-4)
@@ -84,7 +84,7 @@ def test_vm_of_rigid_and_stretched_predictions(root):
 
 
 class _Seq(torch.nn.Module):
-    """One stub per clip, in order (evaluate pools the VM over the clips it is given)."""
+    """One stub per clip, in order (validation_metrics pools the VM over the clips it is given)."""
 
     def __init__(self, stubs):
         super().__init__()

@@ -1,6 +1,7 @@
 """Hydra config -> the trainer's plain dict: the curriculum's stages resolved from conf/stage/."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -74,3 +75,101 @@ def resolve(cfg: DictConfig | dict) -> dict:
         stages = [st]
     plain["stages"] = stages
     return plain
+
+
+# ---------------------------------------------------------------------- typed component configs
+# Each dataclass declares its component's fields and types; the values (the defaults) live only in
+# the YAML under conf/ (conf/trainer/default.yaml, conf/data/*.yaml, conf/train.yaml `validation`).
+# A key the dataclass does not declare, or a declared key the node lacks, is an error.
+
+
+def typed(cls, node, where: str):
+    """`cls(**node)` for a dataclass `cls`, refusing unknown and missing keys by name."""
+    node = dict(node or {})
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(node) - set(names))
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)} (valid: {', '.join(names)})")
+    missing = [n for n in names if n not in node]
+    if missing:
+        raise ValueError(f"{where}: missing key(s) {', '.join(missing)} (set them in the YAML under conf/)")
+    return cls(**node)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainerConfig:
+    """`trainer:` (conf/trainer/default.yaml, where each field is described)."""
+
+    seed: int
+    max_steps: int | None
+    device: str
+    accumulation: int
+    grad_clip: float
+    betas: tuple
+    bf16: bool
+    activation_checkpointing: bool
+    find_unused_parameters: bool
+    checkpoint_every: int
+    keep_last: int
+    log_every: int
+    max_nan_skips: int
+    detect_anomaly: bool
+    resume: bool
+    tensorboard: bool
+    image_every: int | None
+    threads: int | None
+
+    @classmethod
+    def from_node(cls, node) -> "TrainerConfig":
+        return typed(cls, node, "trainer")
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """`data:` (conf/data/*.yaml): the shard root and split, and the loader's clip settings
+    (the fields of train.data.LoaderConfig that a run sets from its config)."""
+
+    root: str
+    train_split: str
+    clip_frames: tuple
+    stride_max: int
+    crop_sizes: list
+    zoom: tuple
+    jitter: dict
+    max_tracks: int | None
+    batch_size: int
+    num_workers: int
+    shuffle_buffer: int
+    clips_per_window: int
+    worker_mode: str
+    sample: dict | None
+
+    LOADER_FIELDS = ("clip_frames", "stride_max", "crop_sizes", "zoom", "jitter", "max_tracks", "batch_size",
+                     "num_workers", "shuffle_buffer", "clips_per_window", "worker_mode")
+
+    @classmethod
+    def from_node(cls, node) -> "DataConfig":
+        return typed(cls, node, "data")
+
+    def loader_fields(self) -> dict:
+        """The loader settings, converted once: (min, max) frames, (h, w) crops, (lo, hi) zoom."""
+        out = {k: getattr(self, k) for k in self.LOADER_FIELDS}
+        out.update(clip_frames=tuple(self.clip_frames), crop_sizes=[tuple(hw) for hw in self.crop_sizes],
+                   zoom=tuple(self.zoom), jitter=dict(self.jitter), clips_per_window=int(self.clips_per_window))
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class ValidationConfig:
+    """`validation:` (conf/train.yaml)."""
+
+    enabled: bool
+    every: int
+    split: str
+    num_clips: int
+    frames: int
+    size: tuple
+
+    @classmethod
+    def from_node(cls, node) -> "ValidationConfig":
+        return typed(cls, node, "validation")

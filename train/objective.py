@@ -50,6 +50,10 @@ def needs_scene_heads(cfg: Mapping | None) -> bool:
     return any(float(c[term]) for term in ("depth", "camera", "scale"))
 
 
+# The names `compute` may return, in the order the trainer reduces and logs them.
+TERMS = ("depth", "camera", "scale", "dense_fg", "dense_bg", "sparse", "entropy", "pseudo", "singular")
+
+
 def compute(out, tg: dict, cfg: Mapping | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """(total loss, {term: unweighted value}) for model outputs `out` and targets `tg`
     (train/targets.py)."""

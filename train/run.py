@@ -22,11 +22,12 @@ def main_plain(cfg: dict) -> dict:
     """Run a resolved config (train.config.resolve) in this process (one rank)."""
     from .trainer import Trainer
 
-    if cfg["trainer"].get("threads"):
-        torch.set_num_threads(int(cfg["trainer"]["threads"]))
-    dist = distributed.setup(cfg["trainer"].get("device", "auto"))
+    trainer_cfg = train_config.TrainerConfig.from_node(cfg["trainer"])
+    if trainer_cfg.threads:
+        torch.set_num_threads(int(trainer_cfg.threads))
+    dist = distributed.setup(trainer_cfg.device)
     try:
-        sample = cfg["data"].get("sample")
+        sample = train_config.DataConfig.from_node(cfg["data"]).sample
         if sample:
             from .sample_shards import ensure_sample_shards
 
@@ -45,7 +46,7 @@ def main_plain(cfg: dict) -> dict:
 @hydra.main(config_path="../conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     cfg = train_config.resolve(cfg)
-    cli.check_device(cfg["trainer"].get("device", "auto"), "trainer.device")
+    cli.check_device(train_config.TrainerConfig.from_node(cfg["trainer"]).device, "trainer.device")
     main_plain(cfg)
 
 

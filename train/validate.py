@@ -25,7 +25,7 @@ def val_batches(shards, num_clips: int, frames: int, height: int, width: int, ma
 
 
 @torch.no_grad()
-def evaluate(model, batches, device) -> dict:
+def validation_metrics(model, batches, device) -> dict:
     """Means over the clips of: epe / apd (dense clips, frames 1..S-1, valid pixels), epe_identity
     (the static baseline: every point stays at P0), the same two over moving pixels (epe_fg,
     epe_identity_fg), depth abs_rel (median-aligned); and the von Mises deformation score of the
