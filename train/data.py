@@ -70,6 +70,24 @@ class LoaderConfig:
         return {"stride_max": self.stride_max, "zoom": self.zoom, "jitter": self.jitter, "max_tracks": self.max_tracks}
 
 
+@dataclass
+class DataPosition:
+    """The loader's place in its data stream, a checkpoint component: batch `batch` of `epoch`,
+    on a stream of `lanes` lanes per rank and `world_size` ranks (module docstring)."""
+
+    epoch: int = 0
+    batch: int = 0
+    lanes: int = 1
+    world_size: int = 1
+
+    def state_dict(self) -> dict:
+        return {"epoch": self.epoch, "batch": self.batch, "lanes": self.lanes, "world_size": self.world_size}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.epoch, self.batch = int(state["epoch"]), int(state["batch"])
+        self.lanes, self.world_size = int(state["lanes"]), int(state["world_size"])
+
+
 def expand_shards(spec) -> list[str]:
     """Paths, folders (recursive *.tar), URLs and brace patterns -> a list of shard URLs."""
     import braceexpand
@@ -228,45 +246,73 @@ class ClipStream(IterableDataset):
 
     def lane_batches(self, lane: int) -> Iterator[dict]:
         """Every batch of `lane` in this epoch, from the lane's first batch on (numpy arrays; in a
-        DataLoader worker the batch arrays are tensors in shared memory, see _BatchMemory)."""
-        c = self.cfg
+        DataLoader worker the batch arrays are tensors in shared memory, see _BatchMemory). The
+        stages: mix (windows drawn by dataset weight), replay (the batches before `start`, without
+        decoding when none failed), clip (each batch's clips), collate (the batch)."""
         failures = _Failures()
-        streams = {n: _windows(_raw_stream(self.urls[n], _rng(c.seed, c.rank, lane, self.epoch, 1, d),
-                                           c.shuffle_buffer, failures), c.clips_per_window)
-                   for d, n in enumerate(self.names)}
-        mix = _rng(c.seed, c.rank, lane, self.epoch, 2)
-        reported = 0
+        mixed = self.mixed_windows(lane, failures)
+        indices = range(lane, self.cfg.batches_per_epoch, self.lanes)
+        if not self.decode_replay:
+            indices = self.replay_without_decoding(indices, mixed)
+        reported = failures.count  # failures met while replaying belong to batches already counted
         shared = get_worker_info() is not None
-        for index in range(lane, c.batches_per_epoch, self.lanes):
-            if index < self.start and not self.decode_replay:
-                # No clip before `start` failed: each took one window; advance the draws only.
-                for _ in range(c.batch_size):
-                    next(streams[self.names[int(mix.choice(len(self.names), p=self.probs))]])
-                reported = failures.count
-                continue
+        for index in indices:
             spec, rng = self.batch_spec(index)
             memory = _BatchMemory(shared)
-            images = memory("images", (c.batch_size, spec.frames, spec.height, spec.width, 3), np.uint8)
-            depth = memory("depth", (c.batch_size, spec.frames, spec.height, spec.width), np.float32)
-            clips, dataset_ids = [], []
-            while len(clips) < c.batch_size:
-                d = int(mix.choice(len(self.names), p=self.probs))
-                window = next(streams[self.names[d]])
-                slot = {"images": images[len(clips)], "depth": depth[len(clips)]}
-                try:
-                    clips.append(make_clip_from_raw(window, spec, rng, c.clip_cfg(), c.augment, out=slot))
-                    dataset_ids.append(d)
-                    failures.ok()
-                except (shard_io.SchemaError, ClipError, ValueError, KeyError, OSError) as exn:
-                    window.failed = True  # its further clips would fail alike (or be too short)
-                    failures(exn)
-            batch = memory.tensors_for(collate(clips, spec.frames, spec.height, spec.width, c.max_tracks, empty=memory))
-            batch["dataset"] = np.array(dataset_ids, np.int64)
-            batch["episode"] = self.episode_ids(index)
-            batch["batch_index"] = np.array(index, np.int64)
+            clips, dataset_ids = self.batch_clips(mixed, spec, rng, memory, failures)
+            batch = self.collated(clips, dataset_ids, spec, index, memory)
             batch["errors"] = np.array(failures.count - reported, np.int64)
             reported = failures.count
             yield batch
+
+    def mixed_windows(self, lane: int, failures: _Failures) -> Iterator[tuple[int, Window]]:
+        """Mix stage: endless (dataset index, window) pairs of `lane`, each dataset drawn by weight
+        from the lane's mixing generator, its window from that dataset's own stream."""
+        c = self.cfg
+        streams = [_windows(_raw_stream(self.urls[n], _rng(c.seed, c.rank, lane, self.epoch, 1, d),
+                                        c.shuffle_buffer, failures), c.clips_per_window)
+                   for d, n in enumerate(self.names)]
+        mix = _rng(c.seed, c.rank, lane, self.epoch, 2)
+        while True:
+            d = int(mix.choice(len(self.names), p=self.probs))
+            yield d, next(streams[d])
+
+    def replay_without_decoding(self, indices: range, mixed: Iterator) -> list[int]:
+        """Replay stage (no clip before `start` failed): each batch before `start` took one window
+        per clip, so only the mix is advanced past them; the indices from `start` on remain."""
+        skipped = [i for i in indices if i < self.start]
+        for _ in range(len(skipped) * self.cfg.batch_size):
+            next(mixed)
+        return [i for i in indices if i >= self.start]
+
+    def batch_clips(self, mixed: Iterator, spec: ClipSpec, rng: np.random.Generator, memory: "_BatchMemory",
+                    failures: _Failures) -> tuple[list, list[int]]:
+        """Clip stage: `batch_size` clips cut into the batch's image and depth slots; a window whose
+        clip fails is counted and marked (its further clips would fail alike) and the next is taken."""
+        c = self.cfg
+        images = memory("images", (c.batch_size, spec.frames, spec.height, spec.width, 3), np.uint8)
+        depth = memory("depth", (c.batch_size, spec.frames, spec.height, spec.width), np.float32)
+        clips, dataset_ids = [], []
+        while len(clips) < c.batch_size:
+            d, window = next(mixed)
+            slot = {"images": images[len(clips)], "depth": depth[len(clips)]}
+            try:
+                clips.append(make_clip_from_raw(window, spec, rng, c.clip_cfg(), c.augment, out=slot))
+                dataset_ids.append(d)
+                failures.ok()
+            except (shard_io.SchemaError, ClipError, ValueError, KeyError, OSError) as exn:
+                window.failed = True
+                failures(exn)
+        return clips, dataset_ids
+
+    def collated(self, clips: list, dataset_ids: list[int], spec: ClipSpec, index: int, memory: "_BatchMemory") -> dict:
+        """Collate stage: the clips as one batch with its dataset ids, episode ids and index."""
+        c = self.cfg
+        batch = memory.tensors_for(collate(clips, spec.frames, spec.height, spec.width, c.max_tracks, empty=memory))
+        batch["dataset"] = np.array(dataset_ids, np.int64)
+        batch["episode"] = self.episode_ids(index)
+        batch["batch_index"] = np.array(index, np.int64)
+        return batch
 
     def __iter__(self) -> Iterator[dict]:
         info = get_worker_info()
@@ -335,6 +381,10 @@ class Loader:
         """Start the next pass at batch `start` of `epoch`. decode_replay=False: no clip of the
         epoch before `start` failed, so the skipped batches are replayed without decoding."""
         self.stream.set_position(epoch, start, decode_replay)
+
+    def position_at(self, epoch: int, batch: int) -> DataPosition:
+        """The stream position of batch `batch` of `epoch` on this loader's lanes and ranks."""
+        return DataPosition(int(epoch), int(batch), self.stream.lanes, self.cfg.world_size)
 
     def __len__(self) -> int:
         return self.cfg.batches_per_epoch - self.stream.start
