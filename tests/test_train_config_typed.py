@@ -15,7 +15,9 @@ def test_the_yaml_nodes_fill_every_field_and_nothing_else(tmp_path):
     t = TrainerConfig.from_node(cfg["trainer"])
     assert (t.checkpoint_every, t.log_every, t.threads) == (4, 1000, 2)  # smoke curriculum + test override
     d = DataConfig.from_node(cfg["data"])
-    assert d.loader_fields()["crop_sizes"] == [(56, 56), (42, 70)] and d.loader_fields()["clip_frames"] == (4, 6)
+    assert d.loader_fields()["crop_sizes"] == [[56, 56], [42, 70]] and set(d.loader_fields()) == {
+        "clip_frames", "stride_max", "crop_sizes", "zoom", "jitter", "max_tracks", "batch_size", "num_workers",
+        "shuffle_buffer", "clips_per_window", "worker_mode"}
     assert ValidationConfig.from_node(cfg["validation"]).size == [56, 56]
 
 
@@ -58,3 +60,26 @@ def test_train_state_round_trips_through_its_state_dict():
     assert back == s
     back.counters["nan_skips"] += 1
     assert s.counters["nan_skips"] == 1  # the state dict is a copy
+
+
+def test_the_trainer_builds_its_loader_from_the_data_node(tmp_path):
+    from train import distributed
+    from train.trainer import Trainer
+
+    cfg = smoke_config(tmp_path / "root", tmp_path / "run", "data.num_workers=2")
+    trainer = Trainer(cfg, distributed.setup("cpu"))
+    (tmp_path / "root" / "kubric" / "train").mkdir(parents=True)
+    (tmp_path / "root" / "kubric" / "train" / "a.tar").write_bytes(b"")
+    loader = trainer.build_loader(trainer.plans[1])
+    c = loader.cfg
+    assert (c.clip_frames, c.crop_sizes, c.zoom, c.num_workers, c.seed) == ((4, 6), [(56, 56), (42, 70)], (1.0, 1.2), 2, 1)
+    assert c.shards == {"kubric": str(tmp_path / "root" / "kubric" / "train")} and c.batches_per_epoch == 4
+    assert loader.position_at(3, 5).state_dict() == {"epoch": 3, "batch": 5, "lanes": 2, "world_size": 1}
+
+
+def test_data_position_round_trips_through_its_state_dict():
+    from train.data import DataPosition
+
+    back = DataPosition()
+    back.load_state_dict(DataPosition(2, 7, 3, 4).state_dict())
+    assert back == DataPosition(2, 7, 3, 4)

@@ -52,13 +52,13 @@ def resolve(cfg: DictConfig | dict) -> dict:
     plain = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
     plain.pop("hydra", None)
     cur = plain["curriculum"]
-    overrides = cur.get("overrides") or {}
+    overrides = cur["overrides"] or {}
     names = list(cur["stages"])
-    final = plain.get("final_stage")
+    final = plain["final_stage"]
     stages = [load_stage(n, overrides.get(n), final_stage=final) for n in names]
     for i, st in enumerate(stages):
-        if st.get("init") is None:
-            st["init"] = plain.get("init", "scratch") if i == 0 else "previous"
+        if st["init"] is None:
+            st["init"] = plain["init"] if i == 0 else "previous"
     selected = plain.get("stage")
     if selected is not None:
         only = str(selected["name"])
@@ -66,12 +66,12 @@ def resolve(cfg: DictConfig | dict) -> dict:
             raise ValueError(f"stage={only} is not in curriculum {cur['name']} ({names})")
         idx = names.index(only)
         st = load_stage(only, overrides.get(only), base=selected, final_stage=final)
-        if st.get("init") is None:
-            st["init"] = "previous" if idx else plain.get("init", "scratch")
+        if st["init"] is None:
+            st["init"] = "previous" if idx else plain["init"]
         if st["init"] == "previous":
             # A single stage continues from the previous stage's export in run_dir if present.
             prev = Path(plain["run_dir"]) / "checkpoints" / f"stage-{names[idx - 1]}.safetensors" if idx else None
-            st["init"] = str(prev) if prev is not None and prev.exists() else plain.get("init", "scratch")
+            st["init"] = str(prev) if prev is not None and prev.exists() else plain["init"]
         stages = [st]
     plain["stages"] = stages
     return plain
@@ -126,8 +126,8 @@ class TrainerConfig:
 
 @dataclasses.dataclass(frozen=True)
 class DataConfig:
-    """`data:` (conf/data/*.yaml): the shard root and split, and the loader's clip settings
-    (the fields of train.data.LoaderConfig that a run sets from its config)."""
+    """`data:` (conf/data/*.yaml): the shard root and split, the built-in sample to make, and the
+    loader's clip settings (the fields of the same name in train.data.LoaderConfig)."""
 
     root: str
     train_split: str
@@ -144,19 +144,16 @@ class DataConfig:
     worker_mode: str
     sample: dict | None
 
-    LOADER_FIELDS = ("clip_frames", "stride_max", "crop_sizes", "zoom", "jitter", "max_tracks", "batch_size",
-                     "num_workers", "shuffle_buffer", "clips_per_window", "worker_mode")
-
     @classmethod
     def from_node(cls, node) -> "DataConfig":
         return typed(cls, node, "data")
 
     def loader_fields(self) -> dict:
-        """The loader settings, converted once: (min, max) frames, (h, w) crops, (lo, hi) zoom."""
-        out = {k: getattr(self, k) for k in self.LOADER_FIELDS}
-        out.update(clip_frames=tuple(self.clip_frames), crop_sizes=[tuple(hw) for hw in self.crop_sizes],
-                   zoom=tuple(self.zoom), jitter=dict(self.jitter), clips_per_window=int(self.clips_per_window))
-        return out
+        """The fields train.data.LoaderConfig shares with this config, by name."""
+        from .data import LoaderConfig
+
+        shared = {f.name for f in dataclasses.fields(LoaderConfig)} & {f.name for f in dataclasses.fields(self)}
+        return {name: getattr(self, name) for name in sorted(shared)}
 
 
 @dataclasses.dataclass(frozen=True)

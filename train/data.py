@@ -66,6 +66,11 @@ class LoaderConfig:
     # not copied or mapped anew on its way to the trainer. Same batches either way.
     worker_mode: str = "process"
 
+    def __post_init__(self):  # YAML lists -> the tuples the clip code takes, converted once here
+        self.clip_frames, self.zoom = tuple(self.clip_frames), tuple(self.zoom)
+        self.crop_sizes = [tuple(hw) for hw in self.crop_sizes]
+        self.jitter, self.clips_per_window = dict(self.jitter), int(self.clips_per_window)
+
     def clip_cfg(self) -> dict:
         return {"stride_max": self.stride_max, "zoom": self.zoom, "jitter": self.jitter, "max_tracks": self.max_tracks}
 
@@ -419,10 +424,5 @@ def build_loader(cfg: LoaderConfig | Mapping | None = None, **kwargs) -> Loader:
         if not isinstance(shards, Mapping):
             shards = {"default": shards}
         kwargs.setdefault("weights", {n: 1.0 for n in shards})
-        for key in ("clip_frames", "zoom"):
-            if key in kwargs:
-                kwargs[key] = tuple(kwargs[key])
-        if "crop_sizes" in kwargs:
-            kwargs["crop_sizes"] = [tuple(hw) for hw in kwargs["crop_sizes"]]
         cfg = LoaderConfig(shards=dict(shards), **kwargs)
     return Loader(cfg)

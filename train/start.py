@@ -36,7 +36,7 @@ def resolve_init(cfg: dict, init: str | None) -> str:
     """`da3` -> `da3:<da3_weights>`; other values unchanged (scratch, previous, da3:PATH, ...)."""
     init = init or "scratch"
     if init == "da3":
-        path = cfg.get("da3_weights")
+        path = cfg["da3_weights"]
         if not path:
             raise RandomFrozenError(
                 "init=da3 (the paper's start: DA3-Giant trunk, depth and camera heads) needs the weights file: "
@@ -65,7 +65,7 @@ def check_frozen_random(stages: list[dict], random: set[str], model, allowed=())
     modules, the patterns and the `init=` to pass; a stage trains (and so un-randoms) the rest."""
     random = set(random)
     for st in stages:
-        patterns = list(st.get("freeze") or [])
+        patterns = list(st["freeze"] or [])
         modules = optim.frozen_modules(model, patterns)
         frozen = {f"{m}.{n}" for m in modules for n, _ in model.get_submodule(m).named_parameters()}
         bad = sorted(k for k in frozen & random if not any(fnmatch.fnmatchcase(k, p) for p in allowed))
@@ -82,15 +82,15 @@ def check_frozen_random(stages: list[dict], random: set[str], model, allowed=())
 def check_start(cfg: dict, stages: list[dict]) -> None:
     """Before any step of a fresh run: the stages' frozen modules all hold trained weights (from
     the first stage's `init`), unless `allow_random_frozen`. Built on the meta device: no memory."""
-    if cfg.get("allow_random_frozen", False) or not stages:
+    if cfg["allow_random_frozen"] or not stages:
         return
-    init = resolve_init(cfg, stages[0].get("init"))
+    init = resolve_init(cfg, stages[0]["init"])
     if init == "previous":
         return
     with torch.device("meta"):
         model = build_model(cfg["model"])
     keys = [n for n, _ in model.named_parameters()]
-    check_frozen_random(stages, random_after_init(init, keys), model, cfg.get("frozen_random_allowed") or ())
+    check_frozen_random(stages, random_after_init(init, keys), model, cfg["frozen_random_allowed"] or ())
 
 
 def load_da3_reported(path: str, model, run_dir: Path, write: bool) -> model_ckpt.LoadReport:
