@@ -83,7 +83,7 @@ def test_output_identities(official_eval):
     assert torch.allclose(se3.apply(out.dense_se3, out.points0[:, None]), out.tracks, atol=1e-4)
 
 
-def test_paper_formulation(paper_eval, official_eval):
+def test_paper_formulation(paper_eval, official_eval, images):
     out = paper_eval
     assert torch.equal(out.cam2world[:, 0], torch.eye(4).expand(2, 4, 4))
     assert torch.allclose(out.points0, unproject(out.depth[:, 0], out.intrinsics[:, 0]))
@@ -95,7 +95,15 @@ def test_paper_formulation(paper_eval, official_eval):
     t_rel = se3.exp(xi[:, 1].double()) @ se3.invert(se3.exp(xi[:, 0].double()))
     assert torch.allclose(out.tracks[:, 1].double(), se3.apply(t_rel, out.points0.double()), atol=1e-5)
     assert torch.allclose(se3.apply(out.dense_se3, out.points0[:, None]), out.tracks, atol=1e-4)
-    # Same weights, different input range (ImageNet normalisation) -> different predictions.
+    # The paper model ImageNet-normalises its input (mean/std of ImageNet, as DA3 was trained);
+    # the official one takes [0, 1] as given: the paper model's depth and cameras on x are the
+    # official model's on (x - mean) / std, and differ from the official model's on x.
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225]).view(3, 1, 1)
+    with torch.no_grad():
+        official_on_normalised = tiny().eval()((images - mean) / std)
+    for key in ("depth", "pose_enc", "weights", "twists_raw"):
+        assert torch.allclose(out[key], official_on_normalised[key], atol=1e-5, rtol=1e-4), key
     assert not torch.allclose(out.depth, official_eval.depth, rtol=1e-3)
 
 
