@@ -321,9 +321,10 @@ def foxglove_protobuf():
 
 def write_mcap(path: Path, scene: FakeScene, encoding: str = "protobuf", depth: bool = True, calibration: bool = True,
                poses: bool = True, pose_jitter_ns: int = 3_000_000, camera_frame: str = "cam_optical",
-               extra_images: int = 0) -> Path:
+               extra_images: int = 0, quaternion_order: str = "xyzw") -> Path:
     """A recording: PNG CompressedImage, CameraCalibration, world->camera FrameTransform (x,y,z,w
-    quaternion = pose of the camera in the world), RawImage 16UC1 depth in millimetres."""
+    quaternion = pose of the camera in the world), RawImage 16UC1 depth in millimetres.
+    quaternion_order="wxyz": a mistaken writer that fills the fields x, y, z, w with w, x, y, z."""
     from mcap.writer import Writer
 
     fds, cls = foxglove_protobuf()
@@ -376,6 +377,7 @@ def write_mcap(path: Path, scene: FakeScene, encoding: str = "protobuf", depth: 
                                                       "data": png}, stamp)
             if poses and t < scene.num_frames:
                 quat = geo.Rotation.from_matrix(scene.c2w[t, :3, :3]).as_quat()  # x, y, z, w
+                quat = quat[["xyzw".index(k) for k in quaternion_order]]
                 emit("/tf", "FrameTransform",
                      {"timestamp": stamp + pose_jitter_ns, "parent_frame_id": "world", "child_frame_id": camera_frame,
                       "translation": dict(zip("xyz", scene.c2w[t, :3, 3].tolist())),

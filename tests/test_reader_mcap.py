@@ -60,12 +60,28 @@ def test_cameras_depth_and_images_match_the_recording(tmp_path, encoding):
         assert np.linalg.norm(pts, axis=-1).mean() == pytest.approx(1, abs=1e-4)
 
 
-def test_wrong_quaternion_order_would_not_match(tmp_path):
-    """Reading the x,y,z,w quaternions as w,x,y,z gives other rotations: the test above pins the order."""
-    scene = fd.make_scene(num_frames=3, hw=HW, seed=31)
-    q = geo.Rotation.from_matrix(scene.c2w[:, :3, :3]).as_quat()
-    wrong = geo.quat_wxyz_to_matrix(q)
-    assert np.abs(wrong - scene.c2w[:, :3, :3]).max() > 0.1
+def test_the_reader_takes_the_quaternion_fields_by_name(tmp_path):
+    """The reader on two recordings of one scene: quaternion fields x, y, z, w as Foxglove defines
+    them give the analytic rotations; a writer that put w, x, y, z into those fields gives the
+    rotations those numbers mean read as x, y, z, w, which are far from the analytic ones."""
+    scene = fd.make_scene(num_frames=4, hw=HW, seed=31)
+    fd.write_mcap(tmp_path / "right.mcap", scene)
+    fd.write_mcap(tmp_path / "wrong.mcap", scene, quaternion_order="wxyz")
+    assert run_job(config(tmp_path, tmp_path / "out"), None).failed == 0
+    got = samples(tmp_path / "out")
+
+    def relative(rotations):  # the sample world: camera 0's rotation is the identity
+        return rotations[0].T[None] @ rotations
+
+    truth = relative(scene.c2w[:, :3, :3])
+    q = geo.Rotation.from_matrix(scene.c2w[:, :3, :3]).as_quat()  # x, y, z, w
+    misread = relative(geo.Rotation.from_quat(q[:, [3, 0, 1, 2]]).as_matrix())  # w, x, y, z taken as x, y, z, w
+    right, wrong = got["mcap_train_right_000"]["cam2world"][:, :3, :3], got["mcap_train_wrong_000"]["cam2world"][:, :3, :3]
+    np.testing.assert_allclose(right, truth, atol=1e-5)
+    np.testing.assert_allclose(wrong, misread, atol=1e-5)
+    # Relative to camera 0 the misread pan is small, yet far beyond the tolerance above.
+    degrees = np.degrees(geo.Rotation.from_matrix(wrong.transpose(0, 2, 1) @ truth).magnitude())
+    assert degrees.max() > 1.0
 
 
 def test_bad_input_is_reported_per_scene(tmp_path):
