@@ -111,11 +111,70 @@ def test_one_lock_pins_every_declared_dependency():
     assert sorted(p.name for p in ROOT.rglob("constraints*.txt") if ".venv" not in p.parts) == []
 
 
-def test_image_ci_and_make_install_from_the_lock():
-    dockerfile = (INFRA / "docker" / "Dockerfile").read_text()
-    assert "COPY requirements.lock" in dockerfile and "pip install -r requirements.lock" in dockerfile
-    assert "torch==" + _lock()["torch"] in dockerfile
-    makefile = (ROOT / "Makefile").read_text()
-    assert "-c $(LOCK)" in makefile and "LOCK := requirements.lock" in makefile
+def _dockerfile(text: str) -> list[tuple[str, str]]:
+    """(INSTRUCTION, arguments) of a Dockerfile: comments dropped, continued lines joined."""
+    lines = [l for l in text.splitlines() if not l.lstrip().startswith("#")]
+    joined = re.sub(r"\\\n", " ", "\n".join(lines))
+    return [(w[0].upper(), w[1].strip()) for l in joined.splitlines() if l.strip() for w in [l.split(None, 1) + [""]]]
+
+
+def _pip_installs(text: str) -> list[tuple[str, list[str]]]:
+    """(WORKDIR, words after `pip install`) of every pip install the image runs, in order."""
+    workdir, found = "/", []
+    for instruction, args in _dockerfile(text):
+        if instruction == "WORKDIR":
+            workdir = str(Path(workdir, args))
+        elif instruction == "RUN":
+            for command in re.split(r"&&|;|\|\|", args):
+                words = shlex.split(command)
+                if words[:2] == ["pip", "install"] or words[:4] == ["python", "-m", "pip", "install"]:
+                    found.append((workdir, words[words.index("install") + 1:]))
+    return found
+
+
+def _copies(text: str) -> dict[str, str]:
+    """{absolute destination: source} of every COPY."""
+    workdir, found = "/", {}
+    for instruction, args in _dockerfile(text):
+        if instruction == "WORKDIR":
+            workdir = str(Path(workdir, args))
+        elif instruction == "COPY":
+            *sources, dest = shlex.split(args)
+            for src in sources:
+                found[str(Path(workdir, dest))] = src
+    return found
+
+
+def test_image_installs_exactly_the_lock():
+    """The image's pip installs, parsed from its RUN lines: pip itself, the CUDA build of the
+    lock's torch, then `-r` the lock as COPYed in, then the project with --no-deps; nothing
+    else is installed, so every package the image holds is the lock's."""
+    text = (INFRA / "docker" / "Dockerfile").read_text()
+    installs = _pip_installs(text)
+    copies = _copies(text)
+    assert [words for _, words in installs] == [
+        ["--upgrade", "pip"],
+        ["torch==" + _lock()["torch"], "--index-url", "https://download.pytorch.org/whl/cu128"],
+        ["-r", "requirements.lock"],
+        ["--no-deps", "-e", "."],
+    ]
+    lock_workdir = installs[2][0]
+    assert copies[str(Path(lock_workdir, "requirements.lock"))] == "requirements.lock"  # the repository's lock
+    steps = _dockerfile(text)
+    copy_lock = next(k for k, (i, a) in enumerate(steps) if i == "COPY" and shlex.split(a)[0] == "requirements.lock")
+    run_lock = next(k for k, (i, a) in enumerate(steps) if i == "RUN" and "-r requirements.lock" in a)
+    assert copy_lock < run_lock  # the lock is in the image when pip reads it
+
+
+def test_the_dockerfile_parser_sees_what_pip_would_run():
+    """The parser on a small Dockerfile: comments, continuation lines, several commands per RUN."""
+    text = ("FROM x\nWORKDIR /opt/a\n# RUN pip install commented\nCOPY requirements.lock lock.txt\n"
+            "RUN pip install -r lock.txt \\\n    && pip install extra==1.0; echo done\n")
+    assert _pip_installs(text) == [("/opt/a", ["-r", "lock.txt"]), ("/opt/a", ["extra==1.0"])]
+    assert _copies(text) == {"/opt/a/lock.txt": "requirements.lock"}
+
+
+def test_ci_runs_make_test():
+    """CI is `make test` (whose locked install test_makefile.py checks with `make -n`)."""
     ci = [l for l in (ROOT / ".ci" / "run").read_text().splitlines() if l.strip() and not l.startswith("#")]
     assert ci[-1] == "exec make test"
