@@ -1,32 +1,25 @@
 """ARKitScenes reader: raw (rotated sensor frames, world-to-camera .traj, .pincam, mm depth) and CUT3R layout."""
-import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline import geometry as geo
-from pipeline import shards
-from pipeline.job import run_job
 from pipeline.sources.arkitscenes import ARKitScenesSource, sky_from_poses
 from pipeline.static_windows import StaticOptions, reprojection_agreement, rotate_image, rotate_upright
 
 from . import fake_datasets as fd
-from .conftest import job_config
+from . import readers_common as rc
 
 HW = (84, 112)  # upright; the sensor frames are 112 x 84 portrait-turned
 N = 5
 
 
 def run(root, out, **dataset):
-    cfg = job_config(root, out)
     # make_rigid_scene's world is not z-up, so these scenes take their turn from metadata.csv;
     # the z-up videos below derive it from the poses.
-    cfg["dataset"] = {"name": "arkitscenes", "root": str(root), "layout": "raw", "sky_from": "metadata",
-                      "window": {"window_length": N, "min_window_frames": 2}, **dataset}
-    result = run_job(cfg, None)
-    rep = {s["scene"]: s for s in json.loads((Path(out) / "arkitscenes" / "report.json").read_text())["scenes"]}
-    return result, rep, {s["meta"]["scene_id"]: s for s in shards.iter_samples(Path(out) / "arkitscenes")}
+    return rc.run(rc.config(root, out, "arkitscenes", {"layout": "raw", "sky_from": "metadata",
+                                                       "window": {"window_length": N, "min_window_frames": 2}},
+                            **dataset))
 
 
 @pytest.fixture(scope="module")

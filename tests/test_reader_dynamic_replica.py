@@ -1,35 +1,30 @@
 """Dynamic Replica reader: PyTorch3D row-vector cameras, NDC intrinsics, float16-bit depth, .pth tracks."""
 import gzip
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 from pipeline import geometry as geo
-from pipeline import shards
 from pipeline.job import run_job
 
 from . import fake_datasets as fd
-from .conftest import job_config
+from . import readers_common as rc
 
 HW = (72, 128)  # resized to 56 x 112
 
 
 def config(root, out, **dataset):
-    cfg = job_config(root, out)
-    cfg["dataset"].update({"name": "dynamic_replica", "window": {"window_length": 4}})
-    cfg["dataset"].update(dataset)
-    return cfg
+    return rc.config(root, out, "dynamic_replica", {"window": {"window_length": 4}}, **dataset)
 
 
 def report(out):
-    return {(s["split"], s["scene"]): s for s in json.loads((Path(out) / "dynamic_replica" / "report.json").read_text())["scenes"]}
+    return rc.report(out, "dynamic_replica", by_split=True)
 
 
 def samples(out):
-    return {s["__key__"]: s for s in shards.iter_samples(Path(out) / "dynamic_replica")}
+    return rc.samples(out, "dynamic_replica")
 
 
 @pytest.fixture(scope="module")

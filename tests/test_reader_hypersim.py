@@ -1,29 +1,20 @@
 """HyperSim reader (CUT3R layout): planar or ray-distance npy depth, NaN = no hit, c2w poses."""
-import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline import geometry as geo
-from pipeline import shards
-from pipeline.job import run_job
 from pipeline.static_windows import reprojection_agreement
 
 from . import fake_datasets as fd
-from .conftest import job_config
+from . import readers_common as rc
 
 HW = (84, 112)
 N = 4
 
 
 def run(root, out, **dataset):
-    cfg = job_config(root, out)
-    cfg["dataset"] = {"name": "hypersim", "root": str(root), "window": {"window_length": N, "min_window_frames": 2},
-                      **dataset}
-    result = run_job(cfg, None)
-    rep = {s["scene"]: s for s in json.loads((Path(out) / "hypersim" / "report.json").read_text())["scenes"]}
-    return result, rep, {s["meta"]["scene_id"]: s for s in shards.iter_samples(Path(out) / "hypersim")}
+    return rc.run(rc.config(root, out, "hypersim", {"window": {"window_length": N, "min_window_frames": 2}}, **dataset))
 
 
 @pytest.fixture(scope="module")

@@ -1,33 +1,29 @@
 """PointOdyssey reader: rgbs/depths/anno.npz (world-to-camera, uint16 depth, inf in trajs_2d)."""
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline import geometry as geo
-from pipeline import shards
 from pipeline.job import run_job
 
 from . import fake_datasets as fd
-from .conftest import job_config
+from . import readers_common as rc
 
 HW = (90, 160)  # not square and not 14-aligned: the sample is resized to 56 x 112
 
 
 def config(root, out, **dataset):
-    cfg = job_config(root, out)
-    cfg["dataset"].update({"name": "pointodyssey", "window": {"window_length": 4}, "skip_prefixes": ["character"]})
-    cfg["dataset"].update(dataset)
-    return cfg
+    return rc.config(root, out, "pointodyssey", {"window": {"window_length": 4}, "skip_prefixes": ["character"]},
+                     **dataset)
 
 
 def report(out):
-    return {s["scene"]: s for s in json.loads((Path(out) / "pointodyssey" / "report.json").read_text())["scenes"]}
+    return rc.report(out, "pointodyssey")
 
 
 def samples(out):
-    return {s["__key__"]: s for s in shards.iter_samples(Path(out) / "pointodyssey")}
+    return rc.samples(out, "pointodyssey")
 
 
 @pytest.fixture(scope="module")

@@ -1,33 +1,24 @@
 """ScanNet++ reader (CUT3R package): mm depth, c2w trajectories, COLMAP +0.5 px principal point."""
-import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline import geometry as geo
-from pipeline import shards
-from pipeline.job import run_job
 from pipeline.static_windows import millimetre_png, reprojection_agreement
 
 from . import fake_datasets as fd
-from .conftest import job_config
+from . import readers_common as rc
 
 HW = (84, 112)  # 112 long side: kept as is
 N = 5
 
 
 def config(root, out, **dataset):
-    cfg = job_config(root, out)
-    cfg["dataset"] = {"name": "scannetpp", "root": str(root), "window": {"window_length": N, "min_window_frames": 2},
-                      **dataset}
-    return cfg
+    return rc.config(root, out, "scannetpp", {"window": {"window_length": N, "min_window_frames": 2}}, **dataset)
 
 
 def run(root, out, **dataset):
-    result = run_job(config(root, out, **dataset), None)
-    rep = {s["scene"]: s for s in json.loads((Path(out) / "scannetpp" / "report.json").read_text())["scenes"]}
-    return result, rep, {s["meta"]["scene_id"]: s for s in shards.iter_samples(Path(out) / "scannetpp")}
+    return rc.run(config(root, out, **dataset))
 
 
 @pytest.fixture(scope="module")

@@ -1,34 +1,31 @@
 """Stereo4D reader: released npz + rectified left video -> windowed sparse-track samples."""
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline import geometry as geo
-from pipeline import shards
 from pipeline.job import run_job
 
 from . import fake_datasets as fd
-from .conftest import SIZE, job_config
+from . import readers_common as rc
+from .conftest import SIZE
 
 HW = (SIZE, SIZE)
 K = fd.stereo4d_intrinsics(HW)
 
 
 def config(root, out, **dataset):
-    cfg = job_config(root, out)
-    cfg["dataset"].update({"name": "stereo4d", "window": {"window_length": 4}, "filters": {"min_valid_points": 10}})
-    cfg["dataset"].update(dataset)
-    return cfg
+    return rc.config(root, out, "stereo4d", {"window": {"window_length": 4}, "filters": {"min_valid_points": 10}},
+                     **dataset)
 
 
 def report(out):
-    return {s["scene"]: s for s in json.loads((Path(out) / "stereo4d" / "report.json").read_text())["scenes"]}
+    return rc.report(out, "stereo4d")
 
 
 def samples(out):
-    return {s["__key__"]: s for s in shards.iter_samples(Path(out) / "stereo4d")}
+    return rc.samples(out, "stereo4d")
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,5 @@
 """Virtual KITTI 2 reader: raw (cm depth + sky, world-to-camera text, pose.txt + instance PNGs) and CUT3R layout."""
-import json
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,25 +12,23 @@ from pipeline.static_windows import StaticOptions, plan_strided_windows, reproje
 from pipeline.windows import WindowOptions, plan_windows
 
 from . import fake_datasets as fd
-from .conftest import job_config
+from . import readers_common as rc
 
 HW = (60, 160)  # resized to 42 x 112
 N = 6
 
 
 def config(root, out, **dataset):
-    cfg = job_config(root, out)
-    cfg["dataset"] = {"name": "vkitti2", "root": str(root), "layout": "raw",
-                      "window": {"window_length": N, "min_window_frames": 2}, **dataset}
-    return cfg
+    return rc.config(root, out, "vkitti2", {"layout": "raw", "window": {"window_length": N, "min_window_frames": 2}},
+                     **dataset)
 
 
 def report(out):
-    return {s["scene"]: s for s in json.loads((Path(out) / "vkitti2" / "report.json").read_text())["scenes"]}
+    return rc.report(out, "vkitti2")
 
 
 def samples(out):
-    return {s["meta"]["scene_id"]: s for s in shards.iter_samples(Path(out) / "vkitti2")}
+    return rc.samples(out, "vkitti2", by_scene_id=True)
 
 
 def rig():

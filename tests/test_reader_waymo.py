@@ -1,29 +1,20 @@
 """Waymo reader (CUT3R layout): sparse LiDAR z in EXR, OpenCV or Waymo-axes cam2world, one sequence per camera."""
-import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from pipeline import shards
-from pipeline.job import run_job
 from pipeline.sources.waymo import ExrError, read_exr, sparse_depth_exr
 from pipeline.static_windows import reprojection_agreement
 
 from . import fake_datasets as fd
-from .conftest import job_config
+from . import readers_common as rc
 
 HW = (60, 160)  # resized to 42 x 112
 N = 4
 
 
 def run(root, out, **dataset):
-    cfg = job_config(root, out)
-    cfg["dataset"] = {"name": "waymo", "root": str(root), "window": {"window_length": N, "min_window_frames": 2},
-                      **dataset}
-    result = run_job(cfg, None)
-    rep = {s["scene"]: s for s in json.loads((Path(out) / "waymo" / "report.json").read_text())["scenes"]}
-    return result, rep, {s["meta"]["scene_id"]: s for s in shards.iter_samples(Path(out) / "waymo")}
+    return rc.run(rc.config(root, out, "waymo", {"window": {"window_length": N, "min_window_frames": 2}}, **dataset))
 
 
 @pytest.fixture(scope="module")
