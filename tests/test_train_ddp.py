@@ -5,6 +5,7 @@ import json
 import os
 import socket
 
+import pytest
 import torch
 import torch.distributed as tdist
 import torch.multiprocessing as mp
@@ -60,6 +61,7 @@ def _worker(rank, world, port, cfg, out_dir):
         json.dump(rec, f)
 
 
+@pytest.mark.slow  # the whole smoke curriculum on two processes: ~57 CPU-s
 def test_two_process_gloo_ddp(tmp_path_factory, tmp_path):
     root = sample_shards(tmp_path_factory)
     run_dir = tmp_path / "run"

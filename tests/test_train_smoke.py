@@ -4,6 +4,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -12,6 +14,7 @@ def _run(*args):
                           capture_output=True, text=True, timeout=600)
 
 
+@pytest.mark.slow  # the whole smoke curriculum in a subprocess: ~66 CPU-s
 def test_smoke_curriculum_command(tmp_path):
     args = (f"data.root={tmp_path / 'shards'}", f"run_dir={tmp_path / 'run'}")
     proc = _run(*args)
