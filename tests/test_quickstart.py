@@ -6,12 +6,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from pipeline import shards
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow  # the README's main job on the built-in sample: ~36 CPU-s
 def test_main_job_on_the_builtin_sample(tmp_path):
     env = {**os.environ, "RAY_AUTH_MODE": "disabled"}
     # The README runs it from the checkout with no arguments; only the output folder moves here.
