@@ -57,6 +57,7 @@ def ray_head(tmp_path):
         os.killpg(head.pid, signal.SIGKILL)
 
 
+@pytest.mark.slow  # a Ray head, a job submitted to it, the preprocessing on the sample
 def test_ray_job_submit_runs_the_preprocessing(ray_head, tmp_path):
     url, env = ray_head
     out = tmp_path / "shards"
