@@ -23,6 +23,7 @@ def _metrics(run_dir):
     return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow  # ~88 CPU-s
 def test_resume_is_exact_across_epochs_and_stages(root, tmp_path):
     """Stopped at step 5 (mid-epoch, 2 loader workers), restarted to step 10 (into stage II), then
     to step 14 (across the II -> III boundary into the final stage "All", which trains every module
@@ -48,6 +49,7 @@ def test_resume_is_exact_across_epochs_and_stages(root, tmp_path):
     assert [[m.get(k) for k in keys] for m in a] == [[m.get(k) for k in keys] for m in b]
 
 
+@pytest.mark.slow  # ~31 CPU-s
 def test_stages_freeze_by_pattern_and_start_from_previous_stage(root, tmp_path):
     cfg = smoke_config(root, tmp_path / "run", *FAST, "curriculum.overrides.I.epochs=1")
     trainer = Trainer(cfg, distributed.setup("cpu"))
