@@ -47,6 +47,7 @@ def _terms(records):
     return set().union(*(r["terms"] for r in records))
 
 
+@pytest.mark.slow  # ~25 CPU-s
 def test_all_has_every_term_of_the_stage_finite_and_counts_tracks(root, tmp_path):
     stage, records = _run(root, tmp_path / "run", "++curriculum.overrides.III.episodes_per_epoch=6",
                           "data.max_tracks=null")

@@ -114,6 +114,7 @@ def test_nan_guard_skips_counts_and_stops(root, tmp_path, monkeypatch):
         Trainer(cfg, distributed.setup("cpu")).run()
 
 
+@pytest.mark.slow  # ~49 CPU-s
 def test_thread_lanes_train_and_resume_exactly_like_worker_processes(root, tmp_path):
     """Two thread lanes with two clips per window, stopped at step 5 and restarted to step 10: the
     losses equal those of one uninterrupted run with two worker processes."""
@@ -145,6 +146,7 @@ def _with_undecodable_twins(train) -> None:
                 dst.addfile(info, io.BytesIO(data))
 
 
+@pytest.mark.slow  # ~39 CPU-s
 def test_resume_is_exact_with_corrupt_shards(root, tmp_path):
     """Most shards hold undecodable samples, so the epoch has data errors before the restart
     point: the restart replays its batches with decoding (the failed clips fail alike and their
