@@ -28,6 +28,7 @@ def test_ramp_values():
         objective.ramped(LOSS, {"epochs": 1.0, "terms": ["entropie"]}, 0.5)
 
 
+@pytest.mark.slow  # ~23 CPU-s, 35 s wall
 def test_trainer_applies_ramp(tmp_path_factory, tmp_path, monkeypatch):
     """Smoke stage I (8 steps, 4 per epoch) with a 1-epoch ramp: the weights the objective gets rise
     (local + 0) / 4 per step, then stay at the stage's; stage II has no ramp."""
@@ -113,6 +114,7 @@ def test_assignment_grad_rejects_unknown():
         _tiny(assignment_grad="gumbel")
 
 
+@pytest.mark.slow  # ~47 CPU-s
 def test_trainer_skips_scene_heads_only_where_no_term_reads_them(tmp_path_factory, tmp_path, monkeypatch):
     """Stages I and II (GT P0, no geometry term) run without the depth and camera heads; stage III
     (predicted P0, depth/camera/scale losses) runs them."""
