@@ -76,7 +76,9 @@ def test_a_python_config_gets_the_same_reader_defaults_as_the_command_line(tmp_p
     assert (src.hfov_deg, src.default_split) == (60.0, "train")
     assert (src.options.min_valid_points, src.options.density_level, src.options.alignment.mode) == (10000, "scene", "pose")
     mcap = build_source({"resolution": RES, "dataset": {"name": "mcap", "root": str(tmp_path), "depth_scale": 0.01}})
-    assert mcap.options.alignment.mode == "pose" and mcap.mcap.depth_scale == 0.01
+    assert mcap.options.alignment.mode == "pose" and mcap.rec.depth_scale == 0.01
+    bag = build_source({"resolution": RES, "dataset": {"name": "rosbag", "root": str(tmp_path), "sync_tolerance_ms": 5}})
+    assert bag.options.alignment.mode == "pose" and bag.rec.sync_tolerance_ms == 5 and bag.ros.tf_topics == ("/tf", "/tf_static")
     po = build_source({"resolution": RES, "dataset": {"name": "pointodyssey", "root": str(tmp_path)}})
     assert po.options.min_valid_points == 0 and po.options.alignment.mode != "pose"  # stereo4d's defaults are its own
 

@@ -23,6 +23,7 @@ def _metrics(run_dir):
     return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow  # ~88 CPU-s
 def test_resume_is_exact_across_epochs_and_stages(root, tmp_path):
     """Stopped at step 5 (mid-epoch, 2 loader workers), restarted to step 10 (into stage II), then
     to step 14 (across the II -> III boundary into the final stage "All", which trains every module
@@ -51,6 +52,7 @@ def test_resume_is_exact_across_epochs_and_stages(root, tmp_path):
     assert [[m.get(k) for k in keys] for m in a] == [[m.get(k) for k in keys] for m in b]
 
 
+@pytest.mark.slow  # ~31 CPU-s
 def test_stages_freeze_by_pattern_and_start_from_previous_stage(root, tmp_path):
     cfg = smoke_config(root, tmp_path / "run", *FAST, "curriculum.overrides.I.epochs=1")
     trainer = Trainer(cfg, distributed.setup("cpu"))
@@ -115,6 +117,7 @@ def test_nan_guard_skips_counts_and_stops(root, tmp_path, monkeypatch):
         Trainer(cfg, distributed.setup("cpu")).run()
 
 
+@pytest.mark.slow  # ~49 CPU-s
 def test_thread_lanes_train_and_resume_exactly_like_worker_processes(root, tmp_path):
     """Two thread lanes with two clips per window, stopped at step 5 and restarted to step 10: the
     losses equal those of one uninterrupted run with two worker processes."""
@@ -146,6 +149,7 @@ def _with_undecodable_twins(train) -> None:
                 dst.addfile(info, io.BytesIO(data))
 
 
+@pytest.mark.slow  # ~39 CPU-s
 def test_resume_is_exact_with_corrupt_shards(root, tmp_path):
     """Most shards hold undecodable samples, so the epoch has data errors before the restart
     point: the restart replays its batches with decoding (the failed clips fail alike and their
