@@ -66,8 +66,9 @@ def test_the_reader_takes_the_quaternion_fields_by_name(tmp_path):
     them give the analytic rotations; a writer that put w, x, y, z into those fields gives the
     rotations those numbers mean read as x, y, z, w, which are far from the analytic ones."""
     scene = fd.make_scene(num_frames=4, hw=HW, seed=31)
-    fd.write_mcap(tmp_path / "right.mcap", scene)
-    fd.write_mcap(tmp_path / "wrong.mcap", scene, quaternion_order="wxyz")
+    # poses at the image stamps: the reader interpolates between transforms (slerp), exact only there
+    fd.write_mcap(tmp_path / "right.mcap", scene, pose_jitter_ns=0)
+    fd.write_mcap(tmp_path / "wrong.mcap", scene, quaternion_order="wxyz", pose_jitter_ns=0)
     assert run_job(config(tmp_path, tmp_path / "out"), None).failed == 0
     got = samples(tmp_path / "out")
 
