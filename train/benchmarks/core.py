@@ -60,6 +60,20 @@ class BadInput(ValueError):
     """A problem with one video's input (ground truth or prediction): reported, the run goes on."""
 
 
+def read_rgb_frames(files) -> list[np.ndarray]:
+    """A video's image files as RGB uint8 frames (any image as 3 channels, as cv2.IMREAD_COLOR
+    reads it); an unreadable file is that video's BadInput."""
+    import cv2
+
+    frames = []
+    for f in files:
+        img = cv2.imread(str(f), cv2.IMREAD_COLOR)
+        if img is None:
+            raise BadInput(f"unreadable image {f}")
+        frames.append(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+    return frames
+
+
 # ----------------------------------------------------------------------------- the base class
 
 

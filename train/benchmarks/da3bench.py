@@ -48,7 +48,7 @@ from train.metrics.reconstruction import (DATASET_THRESHOLDS, VoxelMeans, apply_
 
 from . import da3bench_data as d3
 from . import da3bench_geometry as geo
-from .core import BadInput, Benchmark, Video, check_array, fmt
+from .core import BadInput, Benchmark, Video, check_array, fmt, read_rgb_frames
 
 METRICS = ("auc_3", "auc_30")
 MODES = ("pose", "recon_unposed")
@@ -148,12 +148,7 @@ class DA3BenchPose(Benchmark):
 
     def predict(self, model, video: Video) -> dict:
         files, _ = self._gt(video)
-        frames = []
-        for f in files:
-            img = cv2.imread(str(f), cv2.IMREAD_COLOR)
-            if img is None:
-                raise BadInput(f"unreadable image {f}")
-            frames.append(img[:, :, ::-1])
+        frames = read_rgb_frames(files)
         keys = ("cam2world", "depth", "intrinsics") if self._recon(video) else ("cam2world",)
         out = model.forward(model.resize(frames), keys=keys)
         return {k: out[k].astype(np.float32) for k in keys}

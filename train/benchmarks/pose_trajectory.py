@@ -25,14 +25,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from train.metrics import ate_rpe
 
 from . import video_depth_data as vd
-from .core import BadInput, Benchmark, Video, check_array
+from .core import BadInput, Benchmark, Video, check_array, read_rgb_frames
 
 SUBSETS = ("sintel", "tum", "scannet", "bonn")
 TUM_SEQUENCES = tuple(f"rgbd_dataset_freiburg3_{a}_{b}" for a in ("sitting", "walking")
@@ -131,12 +130,7 @@ class PoseTrajectory(Benchmark):
             files = image_frames(self.root, video.subset, video.name)
         except (FileNotFoundError, ValueError) as exc:
             raise BadInput(f"images: {exc}") from None
-        frames = []
-        for f in files:
-            img = cv2.imread(str(f), cv2.IMREAD_COLOR)
-            if img is None:
-                raise BadInput(f"unreadable image {f}")
-            frames.append(img[:, :, ::-1])
+        frames = read_rgb_frames(files)
         return {"cam2world": model.forward(model.resize(frames), keys=("cam2world",))["cam2world"].astype(np.float32)}
 
     def check_prediction(self, video: Video, arrays) -> None:

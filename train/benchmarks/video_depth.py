@@ -19,13 +19,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from train.metrics.depth import ALIGNMENTS, aggregate_video_depth
 
 from . import video_depth_data as vd
-from .core import BadInput, Benchmark, Video, check_array
+from .core import BadInput, Benchmark, Video, check_array, read_rgb_frames
 
 SPLITS = ("full", "pose14", "folder")
 # our metric names <- train.metrics.video_depth's
@@ -94,12 +93,7 @@ class VideoDepth(Benchmark):
             files = vd.image_frames(self.root, video.subset, video.name)
         except (FileNotFoundError, ValueError) as exc:
             raise BadInput(f"images: {exc}") from None
-        frames = []
-        for f in files:
-            img = cv2.imread(str(f), cv2.IMREAD_COLOR)
-            if img is None:
-                raise BadInput(f"unreadable image {f}")
-            frames.append(img[:, :, ::-1])  # cv2 BGR -> RGB
+        frames = read_rgb_frames(files)
         out = model.forward(model.resize(frames), keys=("depth",))
         return {"depth": out["depth"].astype(np.float32)}
 
