@@ -238,3 +238,14 @@ def write_bag(path: Path, spec: BagSpec, kind: str = "mcap") -> Path:
 def bare_mcap(bag_dir: Path) -> Path:
     """The .mcap file inside a ROS 2 MCAP bag folder."""
     return next(Path(bag_dir).glob("*.mcap"))
+
+
+def assert_chunks_follow_the_camera_path(src, frames: int, chunk_windows) -> None:
+    """Every chunk of a recording of `frames` images read back: one scene, or one per 4-frame window,
+    together holding each image stamp once with its analytic camera."""
+    refs = src.list_scenes()
+    assert len(refs) == (1 if chunk_windows is None else frames // 4)
+    scenes = [src.read_scene(r) for r in refs]
+    stamps = np.concatenate([sc.frame_ids for sc in scenes])
+    np.testing.assert_array_equal(stamps, T0 + np.arange(frames) * PERIOD)
+    np.testing.assert_allclose(np.concatenate([sc.cam2world for sc in scenes]), camera_pose(stamps), atol=1e-9)

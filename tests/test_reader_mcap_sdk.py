@@ -109,13 +109,7 @@ def test_images_past_the_last_transform_are_dropped_and_counted(tmp_path):
 def test_fixed_transforms_sent_once_on_tf_hold(tmp_path, chunk_windows):
     """Foxglove has no /tf_static convention: the mounts are sent once, on /tf, at the start."""
     path = write_sdk_mcap(tmp_path / "once.mcap", frames=12, static_topic="/tf")
-    src = source(path, chunk_windows=chunk_windows)
-    refs = src.list_scenes()
-    assert len(refs) == (1 if chunk_windows is None else 3)
-    scenes = [src.read_scene(r) for r in refs]
-    stamps = np.concatenate([sc.frame_ids for sc in scenes])
-    np.testing.assert_array_equal(stamps, rb.T0 + np.arange(12) * rb.PERIOD)
-    np.testing.assert_allclose(np.concatenate([sc.cam2world for sc in scenes]), rb.camera_pose(stamps), atol=1e-9)
+    rb.assert_chunks_follow_the_camera_path(source(path, chunk_windows=chunk_windows), 12, chunk_windows)
 
 
 def test_time_chunks_of_an_sdk_recording(tmp_path):

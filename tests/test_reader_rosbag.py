@@ -277,13 +277,7 @@ def test_time_chunks_keep_every_frame_its_pose_and_depth(tmp_path, kind):
 @pytest.mark.parametrize("chunk_windows", [None, 1])
 def test_mounts_sent_once_on_tf_hold(tmp_path, chunk_windows):
     path = rb.write_bag(tmp_path / "once.bag", rb.BagSpec(frames=12, depth=None, static_topic="/tf"), "ros1")
-    src = source(path, chunk_windows=chunk_windows)
-    refs = src.list_scenes()
-    assert len(refs) == (1 if chunk_windows is None else 3)
-    scenes = [src.read_scene(r) for r in refs]
-    stamps = np.concatenate([sc.frame_ids for sc in scenes])
-    np.testing.assert_array_equal(stamps, rb.T0 + np.arange(12) * rb.PERIOD)
-    np.testing.assert_allclose(np.concatenate([sc.cam2world for sc in scenes]), rb.camera_pose(stamps), atol=1e-9)
+    rb.assert_chunks_follow_the_camera_path(source(path, chunk_windows=chunk_windows), 12, chunk_windows)
 
 
 def test_long_bag_in_time_chunks_with_ray_and_resume(tmp_path, ray_local):
