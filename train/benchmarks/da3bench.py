@@ -28,7 +28,13 @@ Unposed reconstruction (Table 2, "Rec." columns; ``modes`` has ``recon_unposed``
   ``metrics["ransac_umeyama_sim3"]``. A scene whose reconstruction cannot be scored keeps its pose
   score and is listed as failed (stage ``reconstruction``): the run is then incomplete.
 * Implemented for HiRoom, ETH3D, 7Scenes, ScanNet++ (fused at 768 x 1024, cropped to the GT box
-  + 0.1 m). NOT done: DTU's Chamfer (its own 22-scene release, MVSNet ObsMask protocol).
+  + 0.1 m).
+* ``dtu`` (Table 2's DTU Rec. column; DA3's separate 22-scene, 49-view ``dtu`` release):
+  :mod:`.da3bench_dtu` -- DA3's own DTU fusion (every masked pixel back-projected through the
+  aligned camera, no TSDF, capped at 4 M points) and the MVSNet ObsMask / Plane Chamfer protocol
+  (0.2 mm thinning, 20 mm outlier cut); ``chamfer`` (mm) = (acc + comp) / 2 per scene, mean over
+  scenes, with ``acc`` / ``comp``. Its pose AUC is scored too (DA3 does when ``dtu`` is evaluated)
+  but stays out of the pose table and ``average``: Table 2's DTU pose column is ``dtu64``.
 
 For ``scannetpp`` DA3 undistorts and crops the iPhone frames before inference; the predict half
 here feeds the stored frames unchanged (the score half is unaffected).
@@ -47,6 +53,7 @@ from train.metrics.reconstruction import (DATASET_THRESHOLDS, VoxelMeans, apply_
                                           reconstruction_metrics)
 
 from . import da3bench_data as d3
+from . import da3bench_dtu as dtu
 from . import da3bench_geometry as geo
 from .core import BadInput, Benchmark, Video, check_array, fmt, read_rgb_frames
 
@@ -55,6 +62,8 @@ MODES = ("pose", "recon_unposed")
 RECON_ALIGNMENT = "ransac_umeyama_sim3"  # the metrics key of the reconstruction scores
 RECON_METRICS = ("f1", "precision", "recall", "acc", "comp", "overall")
 ROWS_PER_CHUNK = 512  # back-projection chunk (an ETH3D DSLR view has 24 M pixels)
+SUBSETS = d3.SUBSETS + (dtu.SUBSET,)  # dtu: DA3's DTU-49, reconstruction (Chamfer); its pose is not Table 2's
+RECON_SUBSETS = geo.RECON_SUBSETS + (dtu.SUBSET,)
 
 
 def fuse_unposed(subset: str, geometry, depth, intrinsics, pred_c2w, gt_c2w) -> tuple[np.ndarray, float]:
@@ -91,20 +100,20 @@ class DA3BenchPose(Benchmark):
         if cfg["composition"] not in COMPOSITIONS:
             raise SystemExit(f"da3bench: composition must be one of {COMPOSITIONS}, got {cfg['composition']!r}")
         for s in cfg["subsets"]:
-            if s not in d3.SUBSETS:
-                raise SystemExit(f"da3bench: unknown subset {s!r}; choose from {d3.SUBSETS}")
+            if s not in SUBSETS:
+                raise SystemExit(f"da3bench: unknown subset {s!r}; choose from {SUBSETS}")
         self.modes = tuple(cfg.get("modes", ["pose"]))
         if not self.modes or any(m not in MODES for m in self.modes):
             raise SystemExit(f"da3bench: modes must be a non-empty subset of {MODES}, got {list(self.modes)}")
 
     def _recon(self, video: Video) -> bool:
-        return "recon_unposed" in self.modes and video.subset in geo.RECON_SUBSETS
+        return "recon_unposed" in self.modes and video.subset in RECON_SUBSETS
 
     def videos(self) -> list[Video]:
         out = []
         for subset in self.cfg["subsets"]:
             try:
-                names = d3.scenes(self.root, subset)
+                names = list(dtu.SCENES) if subset == dtu.SUBSET else d3.scenes(self.root, subset)
             except FileNotFoundError as exc:  # HiRoom's list is part of the release
                 raise SystemExit(f"da3bench: {exc}") from None
             out += [Video(subset, d3.scene_name(subset, s), s) for s in names]
@@ -112,6 +121,8 @@ class DA3BenchPose(Benchmark):
 
     def _gt(self, video: Video):
         try:
+            if video.subset == dtu.SUBSET:
+                return dtu.sampled_cameras(self.root, video.source, int(self.cfg["max_frames"]))
             return d3.sampled_cameras(self.root, video.subset, video.source, int(self.cfg["max_frames"]))
         except (FileNotFoundError, ValueError, OSError, struct_error) as exc:
             raise BadInput(f"ground truth: {type(exc).__name__}: {exc}") from None
@@ -130,8 +141,9 @@ class DA3BenchPose(Benchmark):
 
     def _recon_protocol(self) -> dict:
         subs = [s for s in self.cfg["subsets"] if s in geo.RECON_SUBSETS]
-        return {"subsets": subs,
-                "not_implemented": [s for s in self.cfg["subsets"] if s not in geo.RECON_SUBSETS] + ["dtu (Chamfer)"],
+        return {"subsets": [s for s in self.cfg["subsets"] if s in RECON_SUBSETS],
+                "pose_only": [s for s in self.cfg["subsets"] if s not in RECON_SUBSETS],  # dtu64: DA3 pose only
+                **({"dtu": dtu.PROTOCOL} if dtu.SUBSET in self.cfg["subsets"] else {}),
                 "alignment": "Sim(3) pred -> GT camera centres, Umeyama + RANSAC (10 iters, seed 42, median-NN "
                              "inlier threshold), DA3 utils/pose_align.py align_poses_umeyama(ransac=True)",
                 "fusion": "DEVIATION from DA3 (Open3D TSDF + marching cubes + 1M mesh samples): per view depth "
@@ -194,6 +206,12 @@ class DA3BenchPose(Benchmark):
         missing = [k for k in ("depth", "intrinsics") if k not in arrays]
         if missing:
             raise BadInput(f"prediction has no {' / '.join(missing)}: reconstruction needs depth and intrinsics")
+        if video.subset == dtu.SUBSET:  # its own fusion and Chamfer protocol (da3bench_dtu)
+            try:
+                return dtu.score_scene(self.root, video.source, arrays["depth"], arrays["intrinsics"],
+                                       self._pred_cam2world(arrays), invert_se3(ext), files)
+            except dtu.GroundTruthError as exc:
+                raise BadInput(f"ground truth: {exc}") from None
         gt_errors = (FileNotFoundError, ValueError, OSError, struct_error)
 
         def frames():  # read lazily, one view at a time; its errors are the ground truth's
@@ -222,15 +240,17 @@ class DA3BenchPose(Benchmark):
             rs = [r for r in records if r["subset"] == subset]
             if rs:
                 per[subset] = {k: float(np.mean([r[k] for r in rs])) for k in METRICS} | {"scenes": len(rs)}
-        if per:
-            per["average"] = {k: float(np.mean([v[k] for v in per.values()])) for k in METRICS}
+        pose_cols = [v for s, v in per.items() if s != dtu.SUBSET]  # Table 2's pose columns (DTU: dtu64)
+        if pose_cols:
+            per["average"] = {k: float(np.mean([v[k] for v in pose_cols])) for k in METRICS}
         out = {str(self.cfg["composition"]): per} if "pose" in self.modes else {}
         if "recon_unposed" in self.modes:
             rec = {}
             for subset in self.cfg["subsets"]:
                 rs = [r["recon"] for r in records if r["subset"] == subset and "recon" in r]
+                keys = dtu.METRICS if subset == dtu.SUBSET else RECON_METRICS
                 if rs:  # DA3 _mean_of_dicts: plain mean over the scenes; no cross-dataset average
-                    rec[subset] = {k: float(np.mean([r[k] for r in rs])) for k in RECON_METRICS} | {"scenes": len(rs)}
+                    rec[subset] = {k: float(np.mean([r[k] for r in rs])) for k in keys} | {"scenes": len(rs)}
             out[RECON_ALIGNMENT] = rec
         return out
 
@@ -292,19 +312,23 @@ class DA3BenchPose(Benchmark):
                  "| Model | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
         ours = ["ours (this run)"]
         for s in cols:
-            if s in geo.RECON_SUBSETS and s in self.cfg["subsets"]:
+            if s in RECON_SUBSETS and s in self.cfg["subsets"]:
                 c = counts.get(s, {})
-                ours.append(fmt(per.get(s, {}).get("f1"), digits=2)
+                ours.append((fmt(per.get(s, {}).get("chamfer"), scale=1.0, digits=3) if s == dtu.SUBSET else
+                             fmt(per.get(s, {}).get("f1"), digits=2))
                             + ("" if c.get("scored") == c.get("expected") else
                                f" (INCOMPLETE {c.get('scored', 0)}/{c.get('expected', 0)})"))
             else:
-                ours.append("not done" if s == "dtu" else "—")
+                ours.append("—")
         lines.append("| " + " | ".join(ours) + " |")
         for name, vals in (paper.get("rec_rows") or {}).items():
             cells = [f"{name} (paper)"] + [
                 ("—" if s not in vals else f"{vals[s]['chamfer']:.3f}" if s == "dtu" else f"{vals[s]['f1']:.2f}")
                 for s in cols]
             lines.append("| " + " | ".join(cells) + " |")
+        if dtu.SUBSET in self.cfg["subsets"]:
+            lines += ["", "DTU: Chamfer in mm, (acc + comp) / 2 with the MVSNet ObsMask / Plane protocol, fused as DA3 "
+                      "fuses DTU (back-projection of every masked pixel, no TSDF; protocol.reconstruction.dtu)"]
         return lines + ["", "Scenes reconstructed: " + ", ".join(f"{s} {c['scored']}/{c['expected']}"
                                                                 for s, c in counts.items()), ""]
 
