@@ -190,7 +190,7 @@ def test_oracle_gives_f1_one_and_chamfer_zero_through_the_command(tmp_path):
     assert res["metrics"]["da3"]["hiroom"]["auc_3"] == pytest.approx(1.0)
     assert _rows(out)["x-y-s1"]["recon"]["sim3_scale"] == pytest.approx(1 / SIM_S, rel=1e-5)
     md = (out / "results.md").read_text()
-    assert "| ours (this run) | 100.00 | — | not done | — | — |" in md and "89.89" in md
+    assert "| ours (this run) | 100.00 | — | — | — | — |" in md and "89.89" in md
     assert "fusion" in res["protocol"]["reconstruction"] and "DEVIATION" in res["protocol"]["reconstruction"]["fusion"]
 
     # without the aliasing mask the garbage depth (50 m) is fused: precision drops

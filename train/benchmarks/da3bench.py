@@ -283,7 +283,7 @@ class DA3BenchPose(Benchmark):
         counts = results["videos"]["per_subset"]
         lines = []
         for comp, per in results["metrics"].items():
-            if comp == RECON_ALIGNMENT:
+            if comp == RECON_ALIGNMENT or not order:  # dtu alone: no Table 2 pose column
                 continue
             lines += [f"## {paper.get('table', 'DA3Bench pose')}: AUC@3 / AUC@30 (x100), composition={comp}", "",
                       "| Model | " + " | ".join(order) + " | average |", "|---|" + "---|" * (len(order) + 1)]
