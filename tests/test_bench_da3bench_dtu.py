@@ -220,8 +220,9 @@ def test_fusion_cap_is_das_sample_in_das_order():
 def test_the_mask_applies_only_when_the_depth_is_resized_as_in_da3():
     c2w = _gt_c2w()[:3]
     masks = _masks(c2w)
-    for half, want in ((True, sum(int(m.sum()) for m in masks)), (False, 3 * H * W)):  # full size: every pixel
+    for half, want in ((True, sum(int(m.sum()) for m in masks) - 4), (False, 3 * H * W - 1)):  # full: every pixel
         p = _prediction(c2w, half=half, garbage=(0, slice(None), slice(0, 4 // (2 if half else 1))))
+        p["depth"][1, 6, 8] = SIM_S * 0.0009  # aligned depth 0.0009 mm <= 0.001: not fused (2 x 2 pixels at half size)
         _, _, total = dtu.fuse(lambda: iter(masks), p["depth"], p["intrinsics"], p["cam2world"].astype(np.float64),
                                c2w)
         assert total == want
