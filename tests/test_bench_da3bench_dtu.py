@@ -153,7 +153,7 @@ def test_greedy_thinning_is_das_loop():
         if want[i]:
             want[d[i] <= 0.2] = False
             want[i] = True
-    np.testing.assert_array_equal(dtu.greedy_thin(p, 0.2, chunk=257), want)
+    np.testing.assert_array_equal(dtu.greedy_thin(p, 0.2), want)
 
 
 def _score(points, stl=None, obs=None, plane=(0.0, 0.0, 1.0, -590.0)):

@@ -217,23 +217,35 @@ def fuse(masks, depth, intrinsics, pred_c2w, gt_c2w, max_points: int = MAX_POINT
 # --------------------------------------------------------------------------- the Chamfer protocol
 
 
-def greedy_thin(points, radius: float, chunk: int = 1 << 16) -> np.ndarray:
+def _tree(points) -> cKDTree:
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)  # exact queries, a faster build
+
+
+def greedy_thin(points, radius: float) -> np.ndarray:
     """Keep-mask of DA3's down-sampling loop: in order, a point is kept unless a kept point before
-    it lies within ``radius`` (inclusive, as a radius query); equivalent to DA3's loop, which drops
-    every neighbour of each kept point."""
+    it lies within ``radius`` (inclusive, as a radius query) -- DA3's loop, which drops every
+    neighbour of each kept point, keeps exactly these. Computed in rounds over the pairs within
+    ``radius`` (the lexicographically first maximal independent set): a point whose earlier
+    neighbours are all dropped is kept, its later neighbours are dropped; a random order (DA3
+    shuffles first) needs a handful of rounds. Memory: the pairs (two int32 each)."""
     p = np.asarray(points, np.float64)
-    keep = np.ones(len(p), bool)
-    if len(p) == 0:
-        return keep
-    tree = cKDTree(p)
-    for s in range(0, len(p), chunk):
-        idx = np.arange(s, min(s + chunk, len(p)))
-        idx = idx[keep[idx]]
-        for i, nb in zip(idx, tree.query_ball_point(p[idx], radius, workers=-1)):
-            if keep[i]:
-                keep[nb] = False
-                keep[i] = True
-    return keep
+    n = len(p)
+    state = np.zeros(n, np.int8)  # 0 undecided, 1 kept, 2 dropped
+    if n == 0:
+        return state.astype(bool)
+    pairs = _tree(p).query_pairs(radius, output_type="ndarray")
+    lo, hi = np.minimum(pairs[:, 0], pairs[:, 1]).astype(np.int32), np.maximum(pairs[:, 0], pairs[:, 1]).astype(np.int32)
+    del pairs
+    while True:
+        blocked = np.zeros(n, bool)
+        blocked[hi] = True  # an earlier neighbour not yet dropped
+        state[(state == 0) & ~blocked] = 1
+        drop = hi[state[lo] == 1]
+        state[drop[state[drop] == 0]] = 2
+        live = (state[lo] != 2) & (state[hi] == 0)
+        lo, hi = lo[live], hi[live]
+        if not (state == 0).any():
+            return state == 1
 
 
 def _mean_below(d: np.ndarray, what: str) -> float:
@@ -257,11 +269,11 @@ def chamfer(points, stl, obs_mask, bb, res: float, plane) -> dict:
     if len(data_in_obs) == 0:
         raise ValueError(f"none of the {len(data)} fused points lies inside the ObsMask volume")
     stl = np.asarray(stl, np.float64)
-    acc = _mean_below(cKDTree(stl).query(data_in_obs, workers=-1)[0], "prediction-to-GT")
+    acc = _mean_below(_tree(stl).query(data_in_obs, workers=-1)[0], "prediction-to-GT")
     above = stl @ plane[:3] + plane[3] > 0
     if not above.any():
         raise ValueError("no GT point above the ground plane")
-    comp = _mean_below(cKDTree(data_in).query(stl[above], workers=-1)[0], "GT-to-prediction")
+    comp = _mean_below(_tree(data_in).query(stl[above], workers=-1)[0], "GT-to-prediction")
     return {"chamfer": (acc + comp) / 2, "acc": acc, "comp": comp, "num_down": int(len(down)),
             "num_in_box": int(len(data_in)), "num_in_obs": int(len(data_in_obs)), "num_gt_above": int(above.sum())}
 
