@@ -290,3 +290,17 @@ def test_broken_scenes_are_reported_and_the_run_goes_on(tmp_path):
     assert res["videos"]["reconstruction"]["dtu"] == {"expected": 22, "scored": 1}
     assert res["metrics"]["ransac_umeyama_sim3"]["dtu"]["scenes"] == 1
     assert "INCOMPLETE 1/22" in (out / "results.md").read_text()
+
+
+def test_predict_half_writes_depth_intrinsics_and_cameras(tmp_path):
+    root, out = tmp_path / "bench", tmp_path / "out"
+    c2w = _gt_c2w()
+    write_dtu(root, "scan1", c2w, _masks(c2w))
+    res = evaluate.main(["benchmark=da3bench", f"benchmark.root={root}", "ckpt=none", "model=tiny", "device=cpu",
+                         "benchmark.long_side=28", "benchmark.subsets=[dtu]", f"out={out}", "benchmark.workers=1"])
+    arrays = core.load_npz(out / "predictions/dtu/scan1.npz")
+    assert set(arrays) == {"cam2world", "depth", "intrinsics"} and arrays["cam2world"].shape == (5, 4, 4)
+    assert arrays["depth"].shape[0] == 5 and arrays["intrinsics"].shape == (5, 3, 3)
+    row = _rows(out)["scan1"]  # random weights: scored, or reported with its reason
+    assert "recon" in row or row["recon_failed"]
+    assert res["videos"]["reconstruction"]["dtu"]["expected"] == 22
