@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+from PIL import Image
 from scipy.io import savemat
 from scipy.spatial.transform import Rotation
 
@@ -66,7 +67,6 @@ def write_dtu(root, scene, c2w, masks, obs=None, plane=(0.0, 0.0, 1.0, -590.0), 
         cam.write_text(f"extrinsic\n{rows}\n\nintrinsic\n{krows}\n\n425 2.5\n")
         vis = d / "depth_raw/Depths" / scene / f"depth_visual_{i:04d}.png"
         vis.parent.mkdir(parents=True, exist_ok=True)
-        from PIL import Image
         Image.fromarray(np.where(m, 255, 0).astype(np.uint8), mode="L").save(vis)
     sid = int(scene[4:])
     (d / "Points/stl").mkdir(parents=True, exist_ok=True)
@@ -281,7 +281,8 @@ def test_broken_scenes_are_reported_and_the_run_goes_on(tmp_path):
     assert rows["scan4"]["recon_failed"].startswith("ground truth: FileNotFoundError: missing GT")
     assert "ObsMask4_10.mat" in rows["scan4"]["recon_failed"] and rows["scan4"]["auc_3"] == pytest.approx(1.0)
     assert "no Res" in rows["scan9"]["recon_failed"]
-    assert "missing mask" in rows["scan10"]["recon_failed"] and "depth_visual_0003.png" in rows["scan10"]["recon_failed"]
+    assert "missing mask" in rows["scan10"]["recon_failed"]
+    assert "depth_visual_0003.png" in rows["scan10"]["recon_failed"]
     assert "no depth / intrinsics" in rows["scan11"]["recon_failed"]
     assert "no images" in rows["scan12"]["reason"] and "missing prediction" in rows["scan13"]["reason"]
     failed = {(f["name"], f["stage"]) for f in res["videos"]["failed"]}

@@ -234,7 +234,8 @@ def greedy_thin(points, radius: float) -> np.ndarray:
     if n == 0:
         return state.astype(bool)
     pairs = _tree(p).query_pairs(radius, output_type="ndarray")
-    lo, hi = np.minimum(pairs[:, 0], pairs[:, 1]).astype(np.int32), np.maximum(pairs[:, 0], pairs[:, 1]).astype(np.int32)
+    lo = np.minimum(pairs[:, 0], pairs[:, 1]).astype(np.int32)  # the earlier point of each pair
+    hi = np.maximum(pairs[:, 0], pairs[:, 1]).astype(np.int32)
     del pairs
     while True:
         blocked = np.zeros(n, bool)
