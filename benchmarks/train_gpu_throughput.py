@@ -45,21 +45,23 @@ def run_stage(name: str, args, root: Path, scene_heads: bool) -> dict:
     from train import objective, optim, targets
     from train.data import build_loader
 
-    st = train_config.load_stage(name)
+    st = train_config.StageConfig.from_node(train_config.load_stage(name))
     device = torch.device(args.device)
     cuda = device.type == "cuda"
     sync = torch.cuda.synchronize if cuda else (lambda: None)
     mcfg = args.model
     model = build_model(mcfg)
     model.set_activation_checkpointing(args.checkpointing)
-    frozen = optim.freeze(model, st["freeze"])
+    frozen = optim.freeze(model, st.freeze)
     model.to(device)
     trainable = [p for p in model.parameters() if p.requires_grad]
-    opt = optim.build_optimizer(model, st["lr_max"], st["weight_decay"])
-    gt_points0 = st.get("points0", "gt") == "gt"  # as the trainer (stage III: from predicted depth)
+    opt = optim.build_optimizer(model, st.lr_max, st.weight_decay)
+    gt_points0 = st.points0 == "gt"  # as the trainer (stage III: from predicted depth)
     total = args.warmup + args.steps
     loader = build_loader(shards=root / "kubric" / "train", clip_frames=(args.frames, args.frames), crop_sizes=[tuple(args.size)],
-                          batch_size=1, num_workers=args.workers, seed=0, batches_per_epoch=total, stride_max=1)
+                          batch_size=1, num_workers=args.workers, seed=0, batches_per_epoch=total, stride_max=1,
+                          zoom=(1.0, 1.0), jitter={}, max_tracks=1024, shuffle_buffer=8, clips_per_window=1,
+                          worker_mode="process")
     loader.set_position(0, 0)
     it = iter(loader)
     if cuda:
@@ -73,7 +75,7 @@ def run_stage(name: str, args, root: Path, scene_heads: bool) -> dict:
         optim.set_train_mode(model, frozen)
         tg = targets.prepare(batch, device)
         out = model(tg["images"], points0=tg["points0"] if gt_points0 else None, scene_heads=scene_heads)
-        loss, _ = objective.compute(out, tg, st["loss"])
+        loss, _ = objective.compute(out, tg, st.loss)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(trainable, 1.0)
@@ -114,7 +116,7 @@ def main() -> None:
     for name in args.stages:
         # As the trainer: the depth and camera heads run only where a loss term reads them; the
         # stage is also timed with them, the baseline of the same run.
-        lean = not uses_scene_heads(train_config.load_stage(name))
+        lean = not uses_scene_heads(train_config.StageConfig.from_node(train_config.load_stage(name)))
         for scene_heads in ((False, True) if lean else (True,)):
             results.append(run_stage(name, args, root, scene_heads))
             print(json.dumps(results[-1]), flush=True)

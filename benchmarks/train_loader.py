@@ -115,7 +115,7 @@ def time_ours(shards: Path, clips: int, workers: int, clips_per_window: int = 1,
     loader = build_loader(shards=shards / "kubric" / "train", clip_frames=(24, 24), crop_sizes=[(294, 518)],
                           batch_size=1, num_workers=workers, seed=0, batches_per_epoch=clips + max(workers, 1) * 2,
                           shuffle_buffer=2, stride_max=1, clips_per_window=clips_per_window,
-                          worker_mode=worker_mode)
+                          worker_mode=worker_mode, zoom=(1.0, 1.0), jitter={}, max_tracks=1024)
     loader.set_position(0, 0)
     it = iter(loader)
     for _ in range(max(workers, 1) * 2):  # worker start-up and first shard opens are not throughput
@@ -137,7 +137,8 @@ def time_restart(shards: Path, start: int) -> dict:
     for decode in (True, False):
         loader = build_loader(shards=shards / "kubric" / "train", clip_frames=(24, 24), crop_sizes=[(294, 518)],
                               batch_size=1, num_workers=0, seed=0, batches_per_epoch=start + 1, shuffle_buffer=2,
-                              stride_max=1)
+                              stride_max=1, zoom=(1.0, 1.0), jitter={}, max_tracks=1024, clips_per_window=1,
+                              worker_mode="process")
         loader.set_position(0, start, decode_replay=decode)
         t0 = time.perf_counter()
         next(iter(loader))

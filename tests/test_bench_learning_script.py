@@ -1,6 +1,7 @@
 """The learning-check benchmark runs end to end on a few tiny generated scenes: its curve starts
 at the identity baseline (step 0 is the static prediction exactly), resumes chunk by chunk into the
 tail loss, and its --diagnose and --eval-scenes modes read the newest checkpoint."""
+import dataclasses
 import json
 import sys
 
@@ -51,7 +52,7 @@ def test_epochs_of_one_chunk_keep_the_lr_and_loss_ramp_schedules(tmp_path):
         spe = st["episodes_per_epoch"] // 2
         assert spe == (epoch_steps or 400) and st["epochs"] * spe == 400
         return [(optim.learning_rate(k, spe, st["epochs"], st["lr_max"], st["lr_min"], st["warmup_epochs"]),
-                 objective.ramped(st["loss"], st.get("loss_ramp"), k / spe)) for k in range(400)]
+                 dataclasses.asdict(objective.ramped(st["loss"], st["loss_ramp"], k / spe))) for k in range(400)]
 
     one_epoch, chunked = schedule(None), schedule(100)
     for (lr_a, w_a), (lr_b, w_b) in zip(one_epoch, chunked):

@@ -1,10 +1,14 @@
 """The trainer's typed component configs: built from their YAML nodes, unknown and missing keys refused."""
+import ast
 import dataclasses
+import inspect
+from pathlib import Path
 
 import pytest
+from omegaconf import OmegaConf
 
 from train import config as train_config
-from train.config import DataConfig, TrainerConfig, ValidationConfig, typed
+from train.config import DataConfig, LossRamp, LossWeights, StageConfig, TrainerConfig, ValidationConfig, typed
 from train.state import TrainState
 
 from .test_train_support import smoke_config
@@ -83,3 +87,123 @@ def test_data_position_round_trips_through_its_state_dict():
     back = DataPosition()
     back.load_state_dict(DataPosition(2, 7, 3, 4).state_dict())
     assert back == DataPosition(2, 7, 3, 4)
+
+
+# ---------------------------------------------------------------------- one default per setting
+
+CONF = Path(__file__).resolve().parent.parent / "conf"
+
+
+def _typed_configs():
+    """Every dataclass of train.config (a new one is held to the same rules without editing this test)."""
+    return [c for _, c in inspect.getmembers(train_config, inspect.isclass)
+            if dataclasses.is_dataclass(c) and c.__module__ == train_config.__name__]
+
+
+def _names(cls) -> set:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+def test_no_typed_config_field_has_a_default_its_yaml_would_repeat():
+    """The values of the trainer's settings live in conf/ only: a default reintroduced on a field
+    of train.config (or on a data setting of train.data.LoaderConfig) fails here."""
+    from train.data import LoaderConfig
+
+    assert {c.__name__ for c in _typed_configs()} >= {"TrainerConfig", "DataConfig", "ValidationConfig",
+                                                     "StageConfig", "LossWeights", "LossRamp"}
+    for cls in _typed_configs():
+        with_default = [f.name for f in dataclasses.fields(cls)
+                        if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING]
+        assert not with_default, f"{cls.__name__}: {with_default} have defaults; their values belong in conf/"
+    shared = _names(LoaderConfig) & _names(DataConfig)
+    assert shared == set(DataConfig.from_node(OmegaConf.load(CONF / "data" / "paper.yaml")).loader_fields())
+    defaulted = {f.name for f in dataclasses.fields(LoaderConfig)
+                 if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
+    assert not defaulted & shared, f"LoaderConfig: {sorted(defaulted & shared)} have defaults; theirs are in conf/data/"
+    assert defaulted == {"seed", "rank", "world_size", "batches_per_epoch", "augment"}  # set by the trainer, not YAML
+
+
+def _keys(path: Path, *at: str) -> set:
+    node = OmegaConf.to_container(OmegaConf.load(path))
+    for key in at:
+        node = node[key]
+    return set(node)
+
+
+def test_every_yaml_node_sets_exactly_the_fields_of_its_typed_config():
+    """Each YAML file under conf/ that feeds a typed config gives every field and nothing else (a
+    key dropped from the YAML, or one the dataclass does not know, fails here, not at run time)."""
+    assert _keys(CONF / "trainer" / "default.yaml") == _names(TrainerConfig)
+    assert _keys(CONF / "train.yaml", "validation") == _names(ValidationConfig)
+    for path in sorted((CONF / "data").glob("*.yaml")):
+        assert _keys(path) == _names(DataConfig), path.name
+    stages = sorted((CONF / "stage").glob("*.yaml"))
+    assert [p.stem for p in stages] == ["I", "II", "III"]
+    for path in stages:
+        settings = OmegaConf.to_container(OmegaConf.load(path)).get("settings") or {}
+        replaced = set().union(*(row.keys() for row in settings.values())) if settings else set()
+        assert replaced <= set(train_config.SETTING_KEYS), path.name
+        # a stage with settings gets the replaced keys from its row (apply_setting)
+        assert _keys(path) | replaced == _names(StageConfig) | ({"settings"} if settings else set()), path.name
+        assert _keys(path, "loss_ramp") == _names(LossRamp), path.name
+        if "loss" in _keys(path):
+            assert _keys(path, "loss") == _names(LossWeights), path.name
+        for row in settings:
+            assert set(settings[row]) == set(train_config.SETTING_KEYS), (path.name, row)
+            assert _keys(path, "settings", row, "loss") == _names(LossWeights), (path.name, row)
+
+
+def test_no_get_with_a_default_for_a_typed_setting_in_the_trainer_modules():
+    """`node.get("<setting>", default)` beside a typed config is a second default: none in the
+    modules that read the typed configs (train/clips.py's clip-dict reads are outside them)."""
+    settings = set().union(*(_names(c) for c in _typed_configs()))
+    root = Path(__file__).resolve().parent.parent / "train"
+    found = []
+    for name in ("config", "objective", "data", "trainer", "run", "state", "checkpointing", "start", "optim"):
+        tree = ast.parse((root / f"{name}.py").read_text())
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "get"
+                    and len(node.args) == 2 and isinstance(node.args[0], ast.Constant) and node.args[0].value in settings):
+                found.append(f"train/{name}.py:{node.lineno} .get({node.args[0].value!r}, ...)")
+    assert not found, found
+
+
+def _stage_node(name="I"):
+    return train_config.load_stage(name, final_stage="all")
+
+
+def test_stage_loss_and_ramp_refuse_unknown_and_missing_keys_by_name():
+    node = _stage_node()
+    assert StageConfig.from_node(node).loss == LossWeights.from_node(node["loss"])
+    with pytest.raises(ValueError, match=r"stage I: unknown key\(s\) lr_maxx \(valid: name, datasets, .*lr_max"):
+        StageConfig.from_node({**node, "lr_maxx": 1.0})
+    with pytest.raises(ValueError, match=r"stage I: missing key\(s\) points0 "):
+        StageConfig.from_node({k: v for k, v in node.items() if k != "points0"})
+    with pytest.raises(ValueError, match=r"stage I loss: unknown key\(s\) dens \(valid: lambda_geo, .*dense"):
+        StageConfig.from_node({**node, "loss": {**node["loss"], "dens": 1.0}})
+    with pytest.raises(ValueError, match=r"stage I loss: missing key\(s\) sparse "):
+        StageConfig.from_node({**node, "loss": {k: v for k, v in node["loss"].items() if k != "sparse"}})
+    with pytest.raises(ValueError, match=r"stage I loss_ramp: unknown key\(s\) epoch \(valid: epochs, terms\)"):
+        StageConfig.from_node({**node, "loss_ramp": {**node["loss_ramp"], "epoch": 1.0}})
+    with pytest.raises(KeyError, match="unknown loss weight.*'entropie'"):
+        StageConfig.from_node({**node, "loss_ramp": {"epochs": 1.0, "terms": ["entropie"]}})
+
+
+def test_a_misspelt_stage_key_stops_the_run_before_any_work(tmp_path):
+    with pytest.raises(ValueError, match=r"stage II: unknown key\(s\) warmup_epoch \(valid: .*warmup_epochs"):
+        smoke_config(tmp_path / "root", tmp_path / "run", "++curriculum.overrides.II.warmup_epoch=1.0")
+    with pytest.raises(ValueError, match=r"stage I loss: unknown key\(s\) entropi "):
+        smoke_config(tmp_path / "root", tmp_path / "run", "++curriculum.overrides.I.loss.entropi=1.0")
+
+
+def test_the_trainer_plans_typed_stages(tmp_path):
+    from train import distributed
+    from train.trainer import Trainer, uses_scene_heads
+
+    trainer = Trainer(smoke_config(tmp_path / "root", tmp_path / "run"), distributed.setup("cpu"))
+    assert [type(p.cfg) for p in trainer.plans] == [StageConfig] * 3
+    first, last = trainer.plans[0].cfg, trainer.plans[-1].cfg
+    assert (first.epochs, first.episodes_per_epoch, first.init, first.final_stage) == (2, 4, "scratch", None)
+    assert (last.final_stage, last.points0, last.loss.lambda_geo, last.datasets) == ("all", "pred", 5.0, {"kubric": 1.0})
+    assert not uses_scene_heads(first) and uses_scene_heads(last)
+    assert trainer.plans[0].state_dict() == {"steps_per_epoch": 4, "total_steps": 8, "epochs": 2.0}

@@ -7,13 +7,19 @@ import pytest
 import torch
 
 from pipeline import geometry
-from train import targets
-from train.data import build_loader
+from train import data, targets
 
 from .test_train_support import sample_shards
 
 KW = dict(clip_frames=(4, 6), stride_max=2, crop_sizes=[(56, 56), (42, 70)], zoom=(1.0, 1.3),
           jitter={"prob": 1.0, "brightness": 0.5, "contrast": 0.5, "saturation": 0.5, "hue": 0.1})
+# The rest of the settings a run takes from conf/data/*.yaml (LoaderConfig has no defaults for them).
+STREAM = dict(max_tracks=1024, batch_size=1, num_workers=0, shuffle_buffer=8, clips_per_window=1, worker_mode="process")
+
+
+def build_loader(**kw):
+    """train.data.build_loader with these tests' settings (KW, STREAM) unless given."""
+    return data.build_loader(**{**KW, **STREAM, **kw})
 
 
 @pytest.fixture(scope="module")

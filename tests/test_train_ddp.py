@@ -39,9 +39,9 @@ def _worker(rank, world, port, cfg, out_dir):
             local.load_state_dict(prev["state"])
             optim.set_train_mode(local, tr.frozen)
             tg = targets.prepare(micro[0], "cpu", jitter=True)
-            gt_p0 = tr.stage.cfg.get("points0", "gt") == "gt"
+            gt_p0 = tr.stage.cfg.points0 == "gt"
             out = local(tg["images"], points0=tg["points0"] if gt_p0 else None)
-            objective.compute(out, tg, tr.stage.cfg["loss"])[0].backward()
+            objective.compute(out, tg, tr.stage.cfg.loss)[0].backward()
             mine = _flat([dict(local.named_parameters())[n].grad for n in names])
             both = [torch.empty_like(mine) for _ in range(world)]
             tdist.all_gather(both, mine)

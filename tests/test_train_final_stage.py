@@ -97,4 +97,4 @@ def test_paper_settings_choose_their_data():
     assert got["all"][1]["singular"] > 0 and got["all"][1]["sparse"] > 0 and got["all"][1]["lambda_geo"] == 5.0
     with pytest.raises(ValueError, match="final_stage=mixed is not a setting of stage III .*all, rigid, nonrigid, geometry"):
         train_config.load_stage("III", final_stage="mixed")
-    assert np.isclose(got["geometry"][1]["lambda_geo"], 5.0) and "sparse" not in got["geometry"][1]
+    assert np.isclose(got["geometry"][1]["lambda_geo"], 5.0) and got["geometry"][1]["sparse"] == 0 == got["geometry"][1]["singular"]

@@ -1,5 +1,7 @@
 """From-scratch training aids: the loss-weight ramp (stage `loss_ramp`) and the tiny model's
 identity-motion init and fixed static base (model config `motion_init`, `static_base`)."""
+import dataclasses
+
 import pytest
 import torch
 
@@ -9,23 +11,30 @@ from train.run import main_plain
 
 from .test_train_support import sample_shards, smoke_config
 
-LOSS = {"dense": 2.0, "entropy": 1.0, "pseudo": 0.5, "singular": 100.0, "alpha": 10.0, "point_error": "mse"}
+LOSS = {"lambda_geo": 1.0, "lambda_point": 1.0, "lambda_base": 1.0, "depth": 0.0, "camera": 0.0, "scale": 0.0,
+        "dense": 2.0, "alpha": 10.0, "sparse": 0.0, "entropy": 1.0, "pseudo": 0.5, "singular": 100.0, "point_error": "mse"}
 RAMP = {"epochs": 2.0, "terms": ["entropy", "pseudo", "singular"]}
 
 
+def _ramped(*args) -> dict:
+    return dataclasses.asdict(objective.ramped(*args))
+
+
 def test_ramp_values():
-    assert objective.ramped(LOSS, None, 0.0) == LOSS
-    assert objective.ramped(LOSS, {"epochs": 0.0, "terms": ["entropy"]}, 0.0) == LOSS
-    at0 = objective.ramped(LOSS, RAMP, 0.0)
+    assert _ramped(LOSS, None, 0.0) == LOSS
+    assert _ramped(LOSS, {"epochs": 0.0, "terms": ["entropy"]}, 0.0) == LOSS
+    at0 = _ramped(LOSS, RAMP, 0.0)
     assert (at0["entropy"], at0["pseudo"], at0["singular"]) == (0.0, 0.0, 0.0)
     assert (at0["dense"], at0["alpha"], at0["point_error"]) == (2.0, 10.0, "mse")  # unlisted: unchanged
-    half = objective.ramped(LOSS, RAMP, 1.0)
+    half = _ramped(LOSS, RAMP, 1.0)
     assert half["entropy"] == pytest.approx(0.5) and half["singular"] == pytest.approx(50.0)
-    assert objective.ramped(LOSS, RAMP, 2.0) == LOSS
-    assert objective.ramped(LOSS, RAMP, 7.0) == LOSS
-    assert objective.ramped({}, {"epochs": 1.0, "terms": ["depth"]}, 0.5)["depth"] == 0.0  # default weight
-    with pytest.raises(KeyError):
+    assert _ramped(LOSS, RAMP, 2.0) == LOSS
+    assert _ramped(LOSS, RAMP, 7.0) == LOSS
+    assert _ramped({**LOSS, "depth": 0.0}, {"epochs": 1.0, "terms": ["depth"]}, 0.5)["depth"] == 0.0
+    with pytest.raises(KeyError, match="unknown loss weight.*'entropie'.*weights: lambda_geo"):
         objective.ramped(LOSS, {"epochs": 1.0, "terms": ["entropie"]}, 0.5)
+    with pytest.raises(ValueError, match="loss: missing key.*depth"):  # no weight has a default
+        objective.ramped({k: v for k, v in LOSS.items() if k != "depth"}, None, 0.5)
 
 
 @pytest.mark.slow  # ~23 CPU-s, 35 s wall
@@ -37,7 +46,7 @@ def test_trainer_applies_ramp(tmp_path_factory, tmp_path, monkeypatch):
     compute = objective.compute
 
     def spy(out, tg, cfg=None):
-        seen.append(dict(cfg))
+        seen.append(dataclasses.asdict(cfg))
         return compute(out, tg, cfg)
 
     monkeypatch.setattr(objective, "compute", spy)
@@ -118,8 +127,8 @@ def test_assignment_grad_rejects_unknown():
 def test_trainer_skips_scene_heads_only_where_no_term_reads_them(tmp_path_factory, tmp_path, monkeypatch):
     """Stages I and II (GT P0, no geometry term) run without the depth and camera heads; stage III
     (predicted P0, depth/camera/scale losses) runs them."""
-    assert not objective.needs_scene_heads({"dense": 1.0, "entropy": 1.0})
-    assert objective.needs_scene_heads({"scale": 0.5}) and objective.needs_scene_heads({"camera": 1})
+    assert not objective.needs_scene_heads({**LOSS, "dense": 1.0, "entropy": 1.0})
+    assert objective.needs_scene_heads({**LOSS, "scale": 0.5}) and objective.needs_scene_heads({**LOSS, "camera": 1})
     root = sample_shards(tmp_path_factory)
     seen = []
     forward = SM4RT.forward

@@ -168,7 +168,10 @@ def test_objective_weights_terms():
     tg = {"depth": torch.ones(b, s, h, w), "valid": torch.ones(b, s, h, w, dtype=torch.bool),
           "has_dense": torch.tensor([True]), "has_tracks": torch.tensor([False]), "tracks": gt_tracks,
           "fg": fg, "bg": ~fg, "translations": torch.zeros(b, s, h, w, 3)}
-    total, terms = objective.compute(out, tg, {"dense": 10.0, "alpha": 0.5, "entropy": 2.0})
+    weights = {"lambda_geo": 1.0, "lambda_point": 1.0, "lambda_base": 1.0, "depth": 0.0, "camera": 0.0, "scale": 0.0,
+               "dense": 10.0, "alpha": 0.5, "sparse": 0.0, "entropy": 2.0, "pseudo": 0.0, "singular": 0.0,
+               "point_error": "mse"}
+    total, terms = objective.compute(out, tg, weights)
     ent = 2 * math.log(2)  # fg mean + bg mean, uniform over 2 bases
     assert terms["dense_fg"].item() == pytest.approx(1 / 3)
     assert terms["entropy"].item() == pytest.approx(ent, rel=1e-6)

@@ -66,7 +66,7 @@ def test_stages_freeze_by_pattern_and_start_from_previous_stage(root, tmp_path):
         seen.setdefault("steps", []).append(stage)
         assert model.training
         for name in ("trunk", "depth_head", "camera_head", "motion_encoder", "base_head", "motion_head"):
-            frozen = name in tr.stage.cfg["freeze"]
+            frozen = name in tr.stage.cfg.freeze
             assert frozen == (name in tr.frozen)
             sub = getattr(model, name)
             assert sub.training is not frozen

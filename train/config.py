@@ -15,11 +15,12 @@ SETTING_KEYS = ("datasets", "freeze", "loss")  # what a stage's `settings` entry
 def apply_setting(stage: dict, setting: str | None) -> dict:
     """A stage with `settings` (stage III: the paper's final-stage ablation rows) takes the
     datasets, freeze list and loss of `stage["final_stage"]`, else of `setting` (the run's
-    `final_stage`); the chosen name stays in `final_stage`. Other stages are returned unchanged."""
+    `final_stage`; None: conf/train.yaml's, for a stage loaded outside a run); the chosen name
+    stays in `final_stage`. Other stages are returned unchanged."""
     settings = stage.pop("settings", None)
     if not settings:
         return stage
-    chosen = stage.get("final_stage") or setting or "all"
+    chosen = stage["final_stage"] or setting or OmegaConf.load(STAGE_DIR.parent / "train.yaml")["final_stage"]
     if chosen not in settings:
         raise ValueError(f"final_stage={chosen} is not a setting of stage {stage['name']} "
                          f"(settings: {', '.join(settings)})")
@@ -73,14 +74,18 @@ def resolve(cfg: DictConfig | dict) -> dict:
             prev = Path(plain["run_dir"]) / "checkpoints" / f"stage-{names[idx - 1]}.safetensors" if idx else None
             st["init"] = str(prev) if prev is not None and prev.exists() else plain["init"]
         stages = [st]
+    for st in stages:  # a misspelt or missing stage key stops here, before any work
+        StageConfig.from_node(st)
     plain["stages"] = stages
     return plain
 
 
 # ---------------------------------------------------------------------- typed component configs
 # Each dataclass declares its component's fields and types; the values (the defaults) live only in
-# the YAML under conf/ (conf/trainer/default.yaml, conf/data/*.yaml, conf/train.yaml `validation`).
-# A key the dataclass does not declare, or a declared key the node lacks, is an error.
+# the YAML under conf/ (conf/trainer/default.yaml, conf/data/*.yaml, conf/train.yaml `validation`,
+# conf/stage/*.yaml): no field has a default here. A key the dataclass does not declare, or a
+# declared key the node lacks, is an error (tests/test_train_config_typed.py holds every component
+# to this).
 
 
 def typed(cls, node, where: str):
@@ -170,3 +175,90 @@ class ValidationConfig:
     @classmethod
     def from_node(cls, node) -> "ValidationConfig":
         return typed(cls, node, "validation")
+
+
+@dataclasses.dataclass(frozen=True)
+class LossWeights:
+    """A stage's `loss:` (conf/stage/*.yaml; the sum is train/objective.py): L = lambda_geo L_geo +
+    lambda_point L_point + lambda_base L_base with L_geo = depth + camera + scale, L_point =
+    dense (L_fg + alpha L_bg) + sparse, L_base = entropy + pseudo + singular. Every weight is set
+    in the stage's YAML (0: the term is off and not computed)."""
+
+    lambda_geo: float
+    lambda_point: float
+    lambda_base: float
+    depth: float
+    camera: float
+    scale: float
+    dense: float
+    alpha: float
+    sparse: float
+    entropy: float
+    pseudo: float
+    singular: float
+    point_error: str  # mse | l2 ... (train.losses)
+
+    @classmethod
+    def from_node(cls, node, where: str = "loss") -> "LossWeights":
+        return node if isinstance(node, cls) else typed(cls, node, where)
+
+    @classmethod
+    def weights(cls) -> list[str]:
+        """The names of the weights (every field but `point_error`)."""
+        return [f.name for f in dataclasses.fields(cls) if f.name != "point_error"]
+
+    def scaled(self, terms, factor: float) -> "LossWeights":
+        """These weights with those of `terms` times `factor`."""
+        return dataclasses.replace(self, **{t: float(getattr(self, t)) * factor for t in terms})
+
+
+@dataclasses.dataclass(frozen=True)
+class LossRamp:
+    """A stage's `loss_ramp:`: the weights of `terms` rise linearly from 0 over the stage's first
+    `epochs` epochs (0: no ramp)."""
+
+    epochs: float
+    terms: tuple
+
+    def __post_init__(self):
+        unknown = [t for t in self.terms if t not in LossWeights.weights()]
+        if unknown:
+            raise KeyError(f"loss_ramp: unknown loss weight(s) {', '.join(map(repr, unknown))} "
+                           f"(weights: {', '.join(LossWeights.weights())})")
+        object.__setattr__(self, "terms", tuple(self.terms))
+
+    @classmethod
+    def from_node(cls, node, where: str = "loss_ramp") -> "LossRamp":
+        return node if isinstance(node, cls) else typed(cls, node, where)
+
+
+@dataclasses.dataclass(frozen=True)
+class StageConfig:
+    """One stage of the curriculum: conf/stage/<name>.yaml (where each key is described) after its
+    `final_stage` setting and the curriculum's overrides (`load_stage`), `init` resolved (`resolve`)."""
+
+    name: str
+    datasets: dict          # dataset name -> mixing weight
+    epochs: float
+    episodes_per_epoch: int
+    freeze: list            # fnmatch patterns on module names
+    init: str | None
+    points0: str            # gt | pred
+    lr_max: float
+    lr_min: float
+    warmup_epochs: float
+    weight_decay: float
+    loss_ramp: LossRamp
+    loss: LossWeights
+    final_stage: str | None  # the `settings` row this stage runs (None: the stage has no settings)
+
+    @classmethod
+    def from_node(cls, node) -> "StageConfig":
+        if isinstance(node, cls):
+            return node
+        node = dict(node)
+        where = f"stage {node['name']}" if "name" in node else "stage"
+        for key, sub in (("loss", LossWeights), ("loss_ramp", LossRamp)):
+            if key in node:
+                node[key] = sub.from_node(node[key], f"{where} {key}")
+        return typed(cls, node, where)

@@ -25,7 +25,7 @@ import queue
 import threading
 import warnings
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -41,30 +41,29 @@ PATCH = 14
 
 @dataclass
 class LoaderConfig:
+    """The loader's settings. The clip and stream settings (`clip_frames` .. `worker_mode`) are the
+    `data:` node's (train.config.DataConfig; values and their meaning in conf/data/*.yaml, the one
+    place of their defaults: no default here, a caller outside a run gives each); the rest is where
+    the loader sits in a run, set by the trainer (defaults: one process on its own)."""
+
     shards: dict  # dataset name -> shard spec (path, folder, URL, brace pattern, or a list)
     weights: dict  # dataset name -> mixing weight
-    clip_frames: tuple[int, int] = (12, 24)
-    stride_max: int = 1
-    crop_sizes: list = field(default_factory=lambda: [(294, 518)])
-    zoom: tuple[float, float] = (1.0, 1.0)
-    jitter: dict = field(default_factory=dict)
-    max_tracks: int | None = 1024  # sparse tracks per clip; None: every surviving track (padded per batch)
-    batch_size: int = 1
-    num_workers: int = 0
+    clip_frames: tuple[int, int]
+    stride_max: int
+    crop_sizes: list
+    zoom: tuple[float, float]
+    jitter: dict
+    max_tracks: int | None  # sparse tracks per clip; None: every surviving track (padded per batch)
+    batch_size: int
+    num_workers: int
+    shuffle_buffer: int
+    clips_per_window: int  # clips cut from each decoded window ("repeated augmentation")
+    worker_mode: str  # "process": DataLoader workers (shared memory); "thread": threads of this process
     seed: int = 0
     rank: int = 0
     world_size: int = 1
     batches_per_epoch: int = 100
-    shuffle_buffer: int = 8
     augment: bool = True
-    # Clips cut from each decoded window before the next is read ("repeated augmentation"): 1
-    # reads a fresh window for every clip; k > 1 decodes a window once and draws k clips from it
-    # (own frames, crop and jitter each), for up to k times the clips per decoded frame.
-    clips_per_window: int = 1
-    # "process": DataLoader worker processes (batches handed over in shared memory); "thread": the
-    # lanes run in threads of this process (decoding and numpy release the GIL), so a batch is
-    # not copied or mapped anew on its way to the trainer. Same batches either way.
-    worker_mode: str = "process"
 
     def __post_init__(self):  # YAML lists -> the tuples the clip code takes, converted once here
         self.clip_frames, self.zoom = tuple(self.clip_frames), tuple(self.zoom)

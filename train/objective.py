@@ -1,5 +1,6 @@
 """L = lambda_geo L_geo + lambda_point L_point + lambda_base L_base (paper §3.4) from the terms of
-train/losses.py, with the per-term weights of the stage config (`loss:` in conf/stage/*.yaml).
+train/losses.py, with the per-term weights of the stage config (`loss:` in conf/stage/*.yaml, typed
+as train.config.LossWeights: every weight is set there, none has a default here).
 
 A term whose weight is 0 is not computed; a term whose data is absent from the batch (no dense
 or no sparse clip) is 0. Dense terms use the dense clips of the batch, sparse terms the track
@@ -7,6 +8,7 @@ clips, geometry terms every clip.
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 
 import torch
@@ -14,50 +16,39 @@ import torch
 from model.camera import unproject
 
 from . import losses
-
-DEFAULTS = {
-    "lambda_geo": 1.0, "lambda_point": 1.0, "lambda_base": 1.0,
-    "depth": 0.0, "camera": 0.0, "scale": 0.0,
-    "dense": 0.0, "alpha": 1.0, "sparse": 0.0,
-    "entropy": 0.0, "pseudo": 0.0, "singular": 0.0,
-    "point_error": "mse",
-}
+from .config import LossRamp, LossWeights
 
 
-def ramped(cfg: Mapping, ramp: Mapping | None, epoch: float) -> dict:
+def ramped(cfg: LossWeights | Mapping, ramp: LossRamp | Mapping | None, epoch: float) -> LossWeights:
     """The loss weights at fractional stage epoch `epoch` under the stage's `loss_ramp`
     ({epochs: E, terms: [...]}): each listed term's weight rises linearly from 0 at the stage
     start to its configured value at epoch E, then stays there. No ramp (None or E <= 0) returns
     the weights unchanged. Meant for from-scratch runs, where full-strength base regularisers
     (entropy, singularity) can collapse the sparsemax assignment before any motion is learned
     (benchmarks/RESULTS-train.md §2)."""
-    c = dict(cfg)
-    span = float((ramp or {}).get("epochs", 0.0) or 0.0)
+    weights = LossWeights.from_node(cfg)
+    ramp = None if ramp is None else LossRamp.from_node(ramp)
+    span = 0.0 if ramp is None else float(ramp.epochs or 0.0)
     if span <= 0:
-        return c
-    factor = min(max(epoch / span, 0.0), 1.0)
-    for term in (ramp or {}).get("terms", ()):
-        if term not in DEFAULTS or isinstance(DEFAULTS[term], str):
-            raise KeyError(f"loss_ramp: unknown loss weight {term!r}")
-        c[term] = float(c.get(term, DEFAULTS[term])) * factor
-    return c
+        return weights
+    return weights.scaled(ramp.terms, min(max(epoch / span, 0.0), 1.0))
 
 
-def needs_scene_heads(cfg: Mapping | None) -> bool:
+def needs_scene_heads(cfg: LossWeights | Mapping) -> bool:
     """Whether a term with a non-zero weight reads the depth or camera head (the model can skip
     both otherwise, given ground-truth P0)."""
-    c = {**DEFAULTS, **dict(cfg or {})}
-    return any(float(c[term]) for term in ("depth", "camera", "scale"))
+    c = LossWeights.from_node(cfg)
+    return any(float(w) for w in (c.depth, c.camera, c.scale))
 
 
 # The names `compute` may return, in the order the trainer reduces and logs them.
 TERMS = ("depth", "camera", "scale", "dense_fg", "dense_bg", "sparse", "entropy", "pseudo", "singular")
 
 
-def compute(out, tg: dict, cfg: Mapping | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def compute(out, tg: dict, cfg: LossWeights | Mapping) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """(total loss, {term: unweighted value}) for model outputs `out` and targets `tg`
-    (train/targets.py)."""
-    c = {**DEFAULTS, **dict(cfg or {})}
+    (train/targets.py) under the weights `cfg` (LossWeights, or a `loss:` node with every weight)."""
+    c = dataclasses.asdict(LossWeights.from_node(cfg))
     kind = c["point_error"]
     zero = out["weights"].sum() * 0.0
     terms: dict[str, torch.Tensor] = {}

@@ -20,6 +20,7 @@ from model import build_model
 from model import checkpoint as model_ckpt
 
 from . import optim
+from .config import StageConfig
 
 log = logging.getLogger(__name__)
 DA3_PREFIXES = ("trunk.", "depth_head.", "camera_head.")  # what a DA3 file fills (model/checkpoint.py)
@@ -59,32 +60,33 @@ def random_after_init(init: str, keys: list[str], loaded: list[str] | None = Non
     return set()
 
 
-def check_frozen_random(stages: list[dict], random: set[str], model, allowed=()) -> None:
+def check_frozen_random(stages: list[StageConfig], random: set[str], model, allowed=()) -> None:
     """Walk the stages in run order: a stage whose `freeze` patterns cover parameters still in
     `random` (minus the `allowed` fnmatch patterns) raises RandomFrozenError naming the stage, the
     modules, the patterns and the `init=` to pass; a stage trains (and so un-randoms) the rest."""
     random = set(random)
     for st in stages:
-        patterns = list(st["freeze"] or [])
+        patterns = list(st.freeze)
         modules = optim.frozen_modules(model, patterns)
         frozen = {f"{m}.{n}" for m in modules for n, _ in model.get_submodule(m).named_parameters()}
         bad = sorted(k for k in frozen & random if not any(fnmatch.fnmatchcase(k, p) for p in allowed))
         if bad:
             holding = [m for m in modules if any(k.startswith(m + ".") for k in bad)]
             raise RandomFrozenError(
-                f"stage {st['name']} freezes {holding} (freeze patterns {patterns}) but they hold random weights "
+                f"stage {st.name} freezes {holding} (freeze patterns {patterns}) but they hold random weights "
                 f"({len(bad)} tensors, e.g. {bad[0]}): the stage would train on a random frozen backbone. "
                 f"Start from trained weights: {INIT_HELP}; or pass init=scratch allow_random_frozen=true "
                 "to do this on purpose")
         random -= {n for n, _ in model.named_parameters()} - frozen
 
 
-def check_start(cfg: dict, stages: list[dict]) -> None:
+def check_start(cfg: dict, stages: list[StageConfig | dict]) -> None:
     """Before any step of a fresh run: the stages' frozen modules all hold trained weights (from
     the first stage's `init`), unless `allow_random_frozen`. Built on the meta device: no memory."""
     if cfg["allow_random_frozen"] or not stages:
         return
-    init = resolve_init(cfg, stages[0]["init"])
+    stages = [StageConfig.from_node(st) for st in stages]
+    init = resolve_init(cfg, stages[0].init)
     if init == "previous":
         return
     with torch.device("meta"):

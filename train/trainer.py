@@ -23,7 +23,7 @@ from model import build_model
 from model import checkpoint as model_ckpt
 
 from . import checkpointing, objective, optim, start, targets, visualise
-from .config import DataConfig, TrainerConfig, ValidationConfig
+from .config import DataConfig, StageConfig, TrainerConfig, ValidationConfig
 from .data import LoaderConfig, Loader
 from .distributed import Dist
 from .logs import RunLog
@@ -42,7 +42,7 @@ class NonFiniteError(RuntimeError):
 class StagePlan:
     index: int
     name: str
-    cfg: dict
+    cfg: StageConfig
     steps_per_epoch: int
     total_steps: int
     first_step: int  # global step at which the stage starts
@@ -50,25 +50,27 @@ class StagePlan:
     def state_dict(self) -> dict:
         """The stage's schedule, in checkpoints for their reader (a run's schedule comes from its config)."""
         return {"steps_per_epoch": self.steps_per_epoch, "total_steps": self.total_steps,
-                "epochs": float(self.cfg["epochs"])}
+                "epochs": float(self.cfg.epochs)}
 
 
-def uses_scene_heads(stage_cfg: dict) -> bool:
+def uses_scene_heads(stage_cfg: StageConfig) -> bool:
     """Whether a stage runs the depth and camera heads in training: P0 from predicted depth, or a
     geometry term with a non-zero configured weight. Otherwise (stages I, II) they are skipped."""
-    return stage_cfg["points0"] != "gt" or objective.needs_scene_heads(stage_cfg["loss"])
+    return stage_cfg.points0 != "gt" or objective.needs_scene_heads(stage_cfg.loss)
 
 
 def plan(stages: list[dict], world: int, batch_size: int, accumulation: int) -> list[StagePlan]:
+    """The stages (resolved stage nodes, train.config.resolve) as typed configs on one global step count."""
     out, first = [], 0
     per_step = world * batch_size * accumulation
-    for i, st in enumerate(stages):
-        spe = st["episodes_per_epoch"] // per_step
+    for i, node in enumerate(stages):
+        st = StageConfig.from_node(node)
+        spe = st.episodes_per_epoch // per_step
         if spe < 1:
-            raise ValueError(f"stage {st['name']}: {st['episodes_per_epoch']} episodes per epoch is fewer than "
+            raise ValueError(f"stage {st.name}: {st.episodes_per_epoch} episodes per epoch is fewer than "
                              f"the {per_step} clips of one optimiser step (world x batch x accumulation)")
-        total = max(1, int(round(st["epochs"] * spe)))
-        out.append(StagePlan(i, st["name"], st, spe, total, first))
+        total = max(1, int(round(st.epochs * spe)))
+        out.append(StagePlan(i, st.name, st, spe, total, first))
         first += total
     return out
 
@@ -105,7 +107,7 @@ class Trainer:
             model.load_state_dict(resume["model"])
         else:
             self.initialise(model, st)
-        frozen = optim.freeze(model, st.cfg["freeze"])
+        frozen = optim.freeze(model, st.cfg.freeze)
         if not uses_scene_heads(st.cfg):
             # Never run in this stage (train_step): frozen, so DDP and AdamW see no gradient-less weights.
             frozen += [n for n in optim.freeze(model, ["depth_head", "camera_head"]) if n not in frozen]
@@ -113,7 +115,7 @@ class Trainer:
 
     def initialise(self, model, st: StagePlan) -> None:
         """Stage start: the previous stage's final model, or the configured weights (model only)."""
-        init = start.resolve_init(self.cfg, st.cfg["init"])
+        init = start.resolve_init(self.cfg, st.cfg.init)
         if init == "previous" and st.index > 0:
             path = self.ckpt_dir / f"stage-{self.plans[st.index - 1].name}.safetensors"
             model_ckpt.load(path, model)
@@ -135,7 +137,7 @@ class Trainer:
                              "official:PATH, PATH.safetensors)")
 
     def build_loader(self, st: StagePlan) -> Loader:
-        mix = st.cfg["datasets"]
+        mix = st.cfg.datasets
         return Loader(LoaderConfig(
             shards={name: str(Path(self.data.root) / name / self.data.train_split) for name in mix},
             weights=dict(mix), seed=int(self.t.seed) * 1000 + st.index, rank=self.dist.rank,
@@ -193,7 +195,7 @@ class Trainer:
         if self.dist.enabled:
             net = DDP(model, device_ids=[self.dist.device.index] if self.dist.device.type == "cuda" else None,
                       find_unused_parameters=bool(self.t.find_unused_parameters))
-        opt = optim.build_optimizer(model, st.cfg["lr_max"], st.cfg["weight_decay"], tuple(self.t.betas))
+        opt = optim.build_optimizer(model, st.cfg.lr_max, st.cfg.weight_decay, tuple(self.t.betas))
         if resume is not None:
             opt.load_state_dict(resume["optimizer"])
         self.loader = self.build_loader(st)
@@ -221,11 +223,11 @@ class Trainer:
         t0 = time.time()
         micro = [next(batches) for _ in range(self.t.accumulation)]
         optim.set_train_mode(model, frozen)
-        lr = optim.learning_rate(s.stage_step, st.steps_per_epoch, st.cfg["epochs"], st.cfg["lr_max"],
-                                 st.cfg["lr_min"], st.cfg["warmup_epochs"])
+        lr = optim.learning_rate(s.stage_step, st.steps_per_epoch, st.cfg.epochs, st.cfg.lr_max,
+                                 st.cfg.lr_min, st.cfg.warmup_epochs)
         for g in opt.param_groups:
             g["lr"] = lr
-        weights = objective.ramped(st.cfg["loss"], st.cfg["loss_ramp"], s.stage_step / st.steps_per_epoch)
+        weights = objective.ramped(st.cfg.loss, st.cfg.loss_ramp, s.stage_step / st.steps_per_epoch)
         image_every = int(self.t.image_every or 0)
         self.image_due = self.log.images_enabled and image_every > 0 and (s.step + 1) % image_every == 0
         info = self.train_step(net, model, opt, trainable, micro, st, weights)
@@ -250,7 +252,8 @@ class Trainer:
             self.validate(model, st, s.step)
             optim.set_train_mode(model, frozen)
 
-    def train_step(self, net, model, opt, trainable, micro, st: StagePlan, loss_weights: dict | None = None) -> dict:
+    def train_step(self, net, model, opt, trainable, micro, st: StagePlan,
+                   loss_weights: objective.LossWeights | None = None) -> dict:
         """Forward/backward over the micro-batches, then one optimiser step unless any rank saw a
         non-finite loss or gradient (then the gradients are dropped on every rank alike)."""
         opt.zero_grad(set_to_none=True)
@@ -258,8 +261,8 @@ class Trainer:
         sums = torch.zeros(len(TERMS) + 1, device=device, dtype=torch.float64)
         present = torch.zeros(len(TERMS) + 1, device=device, dtype=torch.float64)
         finite, errors = True, 0
-        gt_points0 = st.cfg["points0"] == "gt"
-        weights = st.cfg["loss"] if loss_weights is None else loss_weights
+        gt_points0 = st.cfg.points0 == "gt"
+        weights = st.cfg.loss if loss_weights is None else loss_weights
         scene_heads = uses_scene_heads(st.cfg)
         track_counts: list[int] = []  # per track clip of this rank: tracks surviving its visibility filter
         for i, batch in enumerate(micro):
@@ -338,7 +341,7 @@ class Trainer:
     def validate(self, model, st: StagePlan, step: int) -> None:
         v = self.val
         if self.dist.is_main:
-            shards = [str(Path(self.data.root) / name / v.split) for name in st.cfg["datasets"]]
+            shards = [str(Path(self.data.root) / name / v.split) for name in st.cfg.datasets]
             shards = [s for s in shards if Path(s).exists()]
             if shards:
                 batches = val_batches(shards, int(v.num_clips), int(v.frames), *v.size)

@@ -13,14 +13,19 @@ weight_decay: 0.05         # >= 2-D weights only (released)
 loss_ramp:                 # weights of `terms` rise linearly from 0 over the first `epochs` (0: off)
   epochs: 0.0
   terms: [entropy, pseudo, singular]
-loss:
+final_stage: null          # this stage has no `settings` rows (stage III has: conf/stage/III.yaml)
+loss:                      # every weight of train.config.LossWeights (0: the term is off, not computed)
   lambda_geo: 1.0
   lambda_point: 1.0
   lambda_base: 1.0
+  depth: 0.0               # geometry terms off: depth and camera heads frozen (and not run)
+  camera: 0.0
+  scale: 0.0
   point_error: mse         # released: MSE on displacements
   dense: 20000.0           # released: 10 * 2000
   alpha: 1.0               # DEVIATION (released): paper "alpha downweights the background" (L_dense =
                            # L_fg + alpha L_bg); the released code gives the bg MSE the same weight, 1
+  sparse: 0.0              # Kubric has no sparse tracks
   entropy: 1.0             # released: 10 * 0.1, fg and bg means added
   pseudo: 1.0              # paper term, absent from the released code: our weight
   singular: 100.0          # paper term, absent from the released code: our weight (2000 kept a

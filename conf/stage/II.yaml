@@ -13,10 +13,14 @@ weight_decay: 0.05
 loss_ramp:                 # weights of `terms` rise linearly from 0 over the first `epochs` (0: off)
   epochs: 0.0
   terms: [entropy, pseudo, singular]
-loss:
+final_stage: null          # this stage has no `settings` rows (stage III has: conf/stage/III.yaml)
+loss:                      # every weight of train.config.LossWeights (0: the term is off, not computed)
   lambda_geo: 1.0
   lambda_point: 1.0
   lambda_base: 1.0
+  depth: 0.0               # geometry terms off: depth and camera heads frozen (and not run)
+  camera: 0.0
+  scale: 0.0
   point_error: mse
   dense: 20000.0
   alpha: 1.0               # DEVIATION (released): paper "alpha downweights the background"; released: 1

@@ -36,7 +36,7 @@ loss_ramp:                 # weights of `terms` rise linearly from 0 over the fi
   epochs: 0.0
   terms: [entropy, pseudo, singular]
 final_stage: null          # null: the run's `final_stage` (conf/train.yaml, default all); or one of `settings`
-settings:                  # datasets (the paper gives no weights), freeze and loss of each row
+settings:                  # datasets (the paper gives no weights), freeze and loss (every weight) of each row
   all:
     datasets: {arkitscenes: 1.0, hypersim: 1.0, scannetpp: 1.0, vkitti2: 1.0, waymo: 1.0,
                kubric: 1.0, stereo4d: 1.0, pointodyssey: 1.0, dynamic_replica: 1.0}
@@ -74,4 +74,5 @@ settings:                  # datasets (the paper gives no weights), freeze and l
     datasets: {arkitscenes: 1.0, hypersim: 1.0, scannetpp: 1.0, vkitti2: 1.0, waymo: 1.0,
                kubric: 1.0, stereo4d: 1.0, pointodyssey: 1.0, dynamic_replica: 1.0}
     freeze: [motion_encoder, base_head, motion_head]
-    loss: {lambda_geo: 5.0, depth: 1.0, camera: 1.0, scale: 1.0}
+    loss: {lambda_geo: 5.0, depth: 1.0, camera: 1.0, scale: 1.0, lambda_point: 1.0, lambda_base: 1.0,
+           point_error: mse, dense: 0.0, alpha: 1.0, sparse: 0.0, entropy: 0.0, pseudo: 0.0, singular: 0.0}
