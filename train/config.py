@@ -1,4 +1,5 @@
-"""Hydra config -> the trainer's plain dict: the curriculum's stages resolved from conf/stage/."""
+"""Hydra config -> the trainer's plain dict: the curriculum's stages resolved from conf/stage/;
+and the typed configs (one dataclass per component) the trainer reads those nodes into."""
 from __future__ import annotations
 
 import dataclasses

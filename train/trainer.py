@@ -23,7 +23,7 @@ from model import build_model
 from model import checkpoint as model_ckpt
 
 from . import checkpointing, objective, optim, start, targets, visualise
-from .config import DataConfig, StageConfig, TrainerConfig, ValidationConfig
+from .config import DataConfig, LossWeights, StageConfig, TrainerConfig, ValidationConfig
 from .data import LoaderConfig, Loader
 from .distributed import Dist
 from .logs import RunLog
@@ -253,7 +253,7 @@ class Trainer:
             optim.set_train_mode(model, frozen)
 
     def train_step(self, net, model, opt, trainable, micro, st: StagePlan,
-                   loss_weights: objective.LossWeights | None = None) -> dict:
+                   loss_weights: LossWeights | None = None) -> dict:
         """Forward/backward over the micro-batches, then one optimiser step unless any rank saw a
         non-finite loss or gradient (then the gradients are dropped on every rank alike)."""
         opt.zero_grad(set_to_none=True)
