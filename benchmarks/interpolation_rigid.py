@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from model.interpolation import compare_interpolation
 from pipeline import shards, synthetic
 from pipeline.job import run_job
+from train.interpolation_check import compare_interpolation
 
 SETTINGS = (
     ("interpolation, anchors every 2nd frame", lambda s: list(range(0, s, 2)), lambda s: list(range(1, s - 1, 2))),

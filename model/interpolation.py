@@ -14,14 +14,12 @@ plane, ``F = R diag(cos w, cos w, 1)``, VM = ``sin^2(w) / 3``; linear extrapolat
 anchor step gives ``F = R' diag(k, k, 1)`` with ``k^2 = 5 - 4 cos 2w``, VM = ``8 sin^2(w) / 3``.
 The two agree for pure translation.
 
-Also here: the SE(3) logarithm (``log_rt``/``log``) and a time-unwrapped log of a transform
-sequence (``log_sequence``), to turn ground-truth per-instance transforms into twist sequences,
-and ``compare_interpolation`` used by the test and ``benchmarks/interpolation_rigid.py``.
+The SE(3) logarithm that turns ground-truth transforms into twist sequences is ``model.se3.log`` /
+``log_sequence``; the comparison against the truth (von Mises, EPE) is
+``train.interpolation_check.compare_interpolation``.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 import torch
@@ -29,70 +27,6 @@ import torch
 from . import dense_motion
 
 METHODS = ("linear", "cubic")
-
-
-# --------------------------------------------------------------------------- SE(3) logarithm
-
-
-def _so3_log(rot: torch.Tensor) -> torch.Tensor:
-    """Rotation vectors (angle in [0, pi]) of rotation matrices (..., 3, 3), float64."""
-    from scipy.spatial.transform import Rotation
-
-    flat = rot.detach().cpu().numpy().reshape(-1, 3, 3)
-    vec = Rotation.from_matrix(flat).as_rotvec()  # robust near 0 and pi
-    return torch.as_tensor(vec, dtype=rot.dtype, device=rot.device).reshape(*rot.shape[:-2], 3)
-
-
-def _v_inverse_apply(phi: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """``V(phi)^-1 t`` with ``V^-1 = I - Phi/2 + D Phi^2``, ``D = (1 - theta sin / (2 (1 - cos))) / theta^2``."""
-    theta2 = (phi * phi).sum(-1, keepdim=True)
-    small = theta2 < 1e-4
-    th2 = torch.where(small, torch.ones_like(theta2), theta2)
-    th = torch.sqrt(th2)
-    d_large = (1 - th * torch.sin(th) / (2 * (1 - torch.cos(th)))) / th2
-    d_small = 1 / 12 + theta2 / 720 + theta2 * theta2 / 30240  # Taylor series of D
-    d = torch.where(small, d_small, d_large)
-    pt = torch.linalg.cross(phi, t)
-    return t - 0.5 * pt + d * torch.linalg.cross(phi, pt)
-
-
-def log_rt(rot: torch.Tensor, trans: torch.Tensor, phi: torch.Tensor | None = None) -> torch.Tensor:
-    """Twist ``[rho, phi]`` with ``Exp(xi) = [R, t]``; ``phi`` may be given (an unwrapped angle)."""
-    phi = _so3_log(rot) if phi is None else phi
-    return torch.cat((_v_inverse_apply(phi, trans), phi), dim=-1)
-
-
-def log(transform: torch.Tensor) -> torch.Tensor:
-    """SE(3) logarithm of (..., 4, 4) rigid transforms -> (..., 6) twists, rotation angle <= pi."""
-    return log_rt(transform[..., :3, :3], transform[..., :3, 3])
-
-
-def unwrap_rotvecs(phi: torch.Tensor, dim: int = -2) -> torch.Tensor:
-    """Rotation vectors along a time axis made continuous: at each step the equivalent vector
-    ``phi (1 + 2 pi k / |phi|)`` closest to the previous one (angles may then exceed pi), so a
-    body spinning past pi keeps a monotone twist sequence instead of jumping to -pi."""
-    phi = phi.movedim(dim, 0).clone()
-    for t in range(1, phi.shape[0]):
-        cur, prev = phi[t], phi[t - 1]
-        theta = cur.norm(dim=-1, keepdim=True)
-        axis = cur / theta.clamp_min(1e-12)
-        best, best_d = cur, (cur - prev).norm(dim=-1, keepdim=True)
-        for k in (-2, -1, 1, 2):
-            cand = axis * (theta + 2 * math.pi * k)
-            d = (cand - prev).norm(dim=-1, keepdim=True)
-            take = d < best_d
-            best, best_d = torch.where(take, cand, best), torch.where(take, d, best_d)
-        phi[t] = torch.where(theta > 1e-12, best, cur)
-    return phi.movedim(0, dim)
-
-
-def log_sequence(transforms: torch.Tensor, time_dim: int = 0) -> torch.Tensor:
-    """Twist sequences of transform sequences (..., 4, 4) with time along ``time_dim``: the SE(3)
-    log per frame with the rotation vector unwrapped over time (see ``unwrap_rotvecs``)."""
-    transforms = torch.as_tensor(transforms, dtype=torch.float64)
-    rot, trans = transforms[..., :3, :3], transforms[..., :3, 3]
-    phi = unwrap_rotvecs(_so3_log(rot), dim=time_dim)
-    return log_rt(rot, trans, phi)
 
 
 # --------------------------------------------------------------------------- interpolation in time
@@ -155,61 +89,3 @@ def base_space_tracks(weights: torch.Tensor, anchor_twists: torch.Tensor, points
 def track_space_tracks(anchor_tracks: torch.Tensor, anchor_times, query_times, method: str = "linear"):
     """Track-space baseline: every point's position (B, K, ..., 3) interpolated on its own."""
     return interpolate_time(anchor_tracks, anchor_times, query_times, method, dim=1)
-
-
-# --------------------------------------------------------------------------- comparison
-
-
-def compare_interpolation(points0, labels, instance_se3, anchor_times, query_times,
-                          method: str = "linear", background_label: int = 0) -> dict:
-    """Base-space vs track-space motion of a rigid scene, scored against the truth.
-
-    ``points0`` (n, 3) frame-0 points, ``labels`` (n,) instance ids indexing ``instance_se3``
-    (S, K+1, 4, 4) (frame-0 -> frame t, integer frames). Anchors and queries are frame indices
-    (queries may be fractional only if they are not scored against truth, so they must be
-    integers here). Base space uses the per-instance twist sequences ``log_sequence`` of the
-    truth at the anchors, one-hot weights; track space the true positions at the anchors.
-
-    Returns ``{"base": {...}, "track": {...}}`` each with ``vm_fg`` (VM of the foreground
-    segments over the query frames, ``train.metrics.von_mises_video``, reference = frame 0;
-    ``vm_fg_sum`` / ``vm_fg_weight`` to pool videos exactly), ``vm_fg_max`` (worst
-    segment-frame), ``epe_fg`` (mean distance of the foreground points to their true positions
-    over the query frames; ``epe_fg_count`` point-frames).
-    """
-    from train.metrics import von_mises, von_mises_video
-
-    p0 = torch.as_tensor(np.asarray(points0), dtype=torch.float64)
-    lab = np.asarray(labels).astype(np.int64).reshape(-1)
-    se3_gt = torch.as_tensor(np.asarray(instance_se3), dtype=torch.float64)
-    at = np.asarray(anchor_times, np.int64)
-    qt = np.asarray(query_times, np.int64)
-    k1 = se3_gt.shape[1]
-    onehot = torch.nn.functional.one_hot(torch.as_tensor(lab), k1).double()
-
-    def carry(frames):
-        tr = se3_gt[frames][:, lab]  # (F, n, 4, 4)
-        return (tr[..., :3, :3] @ p0[None, :, :, None])[..., 0] + tr[..., :3, 3]
-
-    truth = carry(qt)  # (Q, n, 3)
-    twists = log_sequence(se3_gt, time_dim=0)  # (S, K+1, 6), unwrapped over all frames
-    base = base_space_tracks(onehot[None], twists[at][None], p0[None], at, qt, method)[0]
-    track = track_space_tracks(carry(at)[None], at, qt, method)[0]
-
-    fg = lab != background_label
-    result = {}
-    for name, pred in (("base", base), ("track", track)):
-        seq = torch.cat((p0[None], pred)).numpy()  # frame 0 is the reference
-        vm = von_mises_video(seq, lab, background_label=background_label)
-        worst = 0.0
-        for k in np.unique(lab):
-            if k == background_label:
-                continue
-            idx = np.flatnonzero(lab == k)
-            worst = max(worst, float(np.max(von_mises(seq[0, idx], seq[1:, idx]))))
-        err = (pred - truth).norm(dim=-1)[:, torch.as_tensor(fg)]
-        result[name] = {"vm_fg": vm["fg_dynamic"]["value"], "vm_fg_max": worst,
-                        "vm_fg_sum": vm["fg_dynamic"]["sum"], "vm_fg_weight": vm["fg_dynamic"]["weight"],
-                        "segments": vm["fg_dynamic"]["segments"],
-                        "epe_fg": float(err.mean()) if err.numel() else float("nan"),
-                        "epe_fg_count": int(err.numel())}
-    return result

@@ -9,9 +9,15 @@ float64 rounding there, and no 0/0 or sqrt(0) in either the value or the gradien
 form above it, so the map is accurate from 0 to any angle. ``transform_points`` applies the motion
 to points through cross products, never forming 3x3 or 4x4 matrices (the memory-light path for
 dense per-pixel motion).
+
+The logarithm (``log``, ``log_rt``) inverts ``exp`` with rotation angles in [0, pi];
+``log_sequence`` unwraps the angle over time, so a transform sequence spinning past pi becomes a
+continuous twist sequence (ground-truth instance motions -> twists).
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 
@@ -104,3 +110,64 @@ def invert(transform: torch.Tensor) -> torch.Tensor:
     trans = -(rot_t @ transform[..., :3, 3:4])
     out = torch.cat((torch.cat((rot_t, trans), dim=-1), transform[..., 3:4, :]), dim=-2)
     return out
+
+
+def _so3_log(rot: torch.Tensor) -> torch.Tensor:
+    """Rotation vectors (angle in [0, pi]) of rotation matrices (..., 3, 3), float64."""
+    from scipy.spatial.transform import Rotation
+
+    flat = rot.detach().cpu().numpy().reshape(-1, 3, 3)
+    vec = Rotation.from_matrix(flat).as_rotvec()  # robust near 0 and pi
+    return torch.as_tensor(vec, dtype=rot.dtype, device=rot.device).reshape(*rot.shape[:-2], 3)
+
+
+def _v_inverse_apply(phi: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """``V(phi)^-1 t`` with ``V^-1 = I - Phi/2 + D Phi^2``, ``D = (1 - theta sin / (2 (1 - cos))) / theta^2``."""
+    theta2 = (phi * phi).sum(-1, keepdim=True)
+    small = theta2 < 1e-4
+    th2 = torch.where(small, torch.ones_like(theta2), theta2)
+    th = torch.sqrt(th2)
+    d_large = (1 - th * torch.sin(th) / (2 * (1 - torch.cos(th)))) / th2
+    d_small = 1 / 12 + theta2 / 720 + theta2 * theta2 / 30240  # Taylor series of D
+    d = torch.where(small, d_small, d_large)
+    pt = torch.linalg.cross(phi, t)
+    return t - 0.5 * pt + d * torch.linalg.cross(phi, pt)
+
+
+def log_rt(rot: torch.Tensor, trans: torch.Tensor, phi: torch.Tensor | None = None) -> torch.Tensor:
+    """Twist ``[rho, phi]`` with ``Exp(xi) = [R, t]``; ``phi`` may be given (an unwrapped angle)."""
+    phi = _so3_log(rot) if phi is None else phi
+    return torch.cat((_v_inverse_apply(phi, trans), phi), dim=-1)
+
+
+def log(transform: torch.Tensor) -> torch.Tensor:
+    """SE(3) logarithm of (..., 4, 4) rigid transforms -> (..., 6) twists, rotation angle <= pi."""
+    return log_rt(transform[..., :3, :3], transform[..., :3, 3])
+
+
+def unwrap_rotvecs(phi: torch.Tensor, dim: int = -2) -> torch.Tensor:
+    """Rotation vectors along a time axis made continuous: at each step the equivalent vector
+    ``phi (1 + 2 pi k / |phi|)`` closest to the previous one (angles may then exceed pi), so a
+    body spinning past pi keeps a monotone twist sequence instead of jumping to -pi."""
+    phi = phi.movedim(dim, 0).clone()
+    for t in range(1, phi.shape[0]):
+        cur, prev = phi[t], phi[t - 1]
+        theta = cur.norm(dim=-1, keepdim=True)
+        axis = cur / theta.clamp_min(1e-12)
+        best, best_d = cur, (cur - prev).norm(dim=-1, keepdim=True)
+        for k in (-2, -1, 1, 2):
+            cand = axis * (theta + 2 * math.pi * k)
+            d = (cand - prev).norm(dim=-1, keepdim=True)
+            take = d < best_d
+            best, best_d = torch.where(take, cand, best), torch.where(take, d, best_d)
+        phi[t] = torch.where(theta > 1e-12, best, cur)
+    return phi.movedim(0, dim)
+
+
+def log_sequence(transforms: torch.Tensor, time_dim: int = 0) -> torch.Tensor:
+    """Twist sequences of transform sequences (..., 4, 4) with time along ``time_dim``: the SE(3)
+    log per frame with the rotation vector unwrapped over time (see ``unwrap_rotvecs``)."""
+    transforms = torch.as_tensor(transforms, dtype=torch.float64)
+    rot, trans = transforms[..., :3, :3], transforms[..., :3, 3]
+    phi = unwrap_rotvecs(_so3_log(rot), dim=time_dim)
+    return log_rt(rot, trans, phi)

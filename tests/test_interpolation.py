@@ -8,15 +8,10 @@ import pytest
 import torch
 
 from model import se3
-from model.interpolation import (
-    base_space_tracks,
-    compare_interpolation,
-    interpolate_time,
-    log,
-    log_sequence,
-    track_space_tracks,
-)
+from model.interpolation import base_space_tracks, interpolate_time, track_space_tracks
+from model.se3 import log, log_sequence
 from pipeline import synthetic
+from train.interpolation_check import compare_interpolation
 from train.metrics import von_mises
 
 OMEGA = 0.5  # rad per frame about the z axis

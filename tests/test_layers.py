@@ -17,10 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 LAYERS = ("pipeline", "model", "train")  # bottom to top: a layer may import only those before it
 
 # (importing module, imported module) -> why it is still here and what removes it.
-ALLOWED = {
-    ("model.interpolation", "train.metrics"):
-        "issue 19 item 2: the comparison harness (von Mises check) moves to train/",
-}
+ALLOWED: dict[tuple[str, str], str] = {}
 
 
 def _module_name(path: Path, root: Path) -> str:
