@@ -18,12 +18,19 @@ holds them (frozen, never run); otherwise loading skips them and says so.
 
 Files are read as safetensors or with ``torch.load(weights_only=True)``: nothing is unpickled
 beyond tensors and plain containers.
+
+What a ``ckpt=`` value names (``resolve_checkpoint``, ``load_model``), told apart by content:
+``none`` (random weights, said loudly), our safetensors (``FORMAT`` in its metadata), a training
+checkpoint (a dict with our state dict under ``model`` beside the trainer's components,
+``is_training_checkpoint``), a folder (its newest ``stage-*.safetensors``, else ``step-*.pt``), or
+else the released state dict.
 """
 
 from __future__ import annotations
 
 import json
 import re
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +38,8 @@ from typing import Any
 
 import torch
 from torch import nn
+
+from pipeline import cli
 
 from .config import ModelConfig
 from .sm4rt import SM4RT
@@ -208,3 +217,82 @@ def load(path: str | Path, model: SM4RT | None = None, device: str | torch.devic
     else:
         model.load_state_dict(state, strict=True)
     return model
+
+
+# --------------------------------------------------------------------------- what ckpt= names
+
+
+RANDOM_BANNER = """
+##########################################################################
+#  NO CHECKPOINT (ckpt=none): the model '{name}' has RANDOM WEIGHTS.     
+#  Every number and picture of this run is meaningless (smoke test only).
+##########################################################################
+"""
+CKPT_KINDS = "a .safetensors file, a trainer step-*.pt, a run folder, the released sm4rt.pt, or ckpt=none (random weights)"
+# Entries a training checkpoint holds beside ``model`` (the trainer's components; before them its
+# step and stage were top-level keys). A released file has tensors only, or just ``model``.
+TRAINING_KEYS = ("train_state", "optimizer", "step", "stage")
+
+
+class CheckpointNotFoundError(cli.UsageError, FileNotFoundError):
+    """``ckpt=`` names nothing that exists (or a folder without checkpoints)."""
+
+
+def find_in_folder(folder: Path) -> Path:
+    """The newest ``stage-*.safetensors`` of ``folder`` or ``folder/checkpoints``, else the newest
+    ``step-*.pt``."""
+    for d in (folder, folder / "checkpoints"):
+        if not d.is_dir():
+            continue
+        for pattern in ("stage-*.safetensors", "step-*.pt"):
+            found = sorted(d.glob(pattern), key=lambda p: (p.stat().st_mtime, p.name))
+            if found:
+                return found[-1]
+    raise CheckpointNotFoundError(f"no stage-*.safetensors or step-*.pt in {folder} or {folder / 'checkpoints'}; "
+                                  f"pass ckpt=<{CKPT_KINDS}>")
+
+
+def resolve_checkpoint(ckpt: Any) -> Path | None:
+    """The file a ``ckpt=`` value names (``None`` for ckpt=none); the one place that checks it exists."""
+    if cli.is_none(ckpt):
+        return None
+    path = Path(str(ckpt))
+    if path.is_dir():
+        return find_in_folder(path)
+    if not path.is_file():
+        raise CheckpointNotFoundError(f"checkpoint ckpt={ckpt} does not exist; pass ckpt=<{CKPT_KINDS}>")
+    return path
+
+
+def is_training_checkpoint(state: Any) -> bool:
+    """A dict holding our state dict under ``model`` and some of the trainer's other entries."""
+    return (isinstance(state, Mapping) and isinstance(state.get("model"), Mapping)
+            and any(key in state for key in TRAINING_KEYS))
+
+
+def load_model(ckpt: Any, model_cfg: Any = "giant", device: str | torch.device = "cpu", seed: int = 0):
+    """(model in eval mode on ``device``, description dict) for a ``ckpt=`` value (module doc)."""
+    device = torch.device(device)
+    if cli.is_none(ckpt):
+        torch.manual_seed(seed)
+        model = SM4RT.from_config(model_cfg)
+        name = model.cfg.name if hasattr(model.cfg, "name") else str(model_cfg)
+        print(RANDOM_BANNER.format(name=name), file=sys.stderr, flush=True)
+        return model.to(device).eval(), {"kind": "random", "path": None, "model": str(name), "random_weights": True}
+    path = resolve_checkpoint(ckpt)
+    if path.suffix == ".safetensors":
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as f:
+            ours = (f.metadata() or {}).get("format") == FORMAT
+        model, kind = (load(path), "platform") if ours else (load_official(path, model_cfg), "released")
+    else:
+        state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        if is_training_checkpoint(state):
+            model = SM4RT.from_config(model_cfg)
+            model.load_state_dict(state["model"], strict=True)
+            kind = "trainer-step"
+        else:
+            model, kind = load_official(state, model_cfg), "released"
+    return model.to(device).eval(), {"kind": kind, "path": str(path), "model": model.cfg.name,
+                                     "random_weights": False}

@@ -10,6 +10,8 @@ newcomer's typo is the first and only thing printed, on stderr, with exit status
 * ``unknown_key_message(cfg, key)`` is the same message for the plain OmegaConf commands.
 * ``check_device(value, key)`` refuses ``cuda`` on a machine without a CUDA GPU.
 * ``reporting(fn)`` turns a ``UsageError`` raised inside ``fn`` into that one line.
+* ``load_config(name, argv, checks)`` reads ``conf/<name>.yaml`` with ``key=value`` overrides for
+  the plain (non-Hydra) commands; ``is_none`` and ``resolve_device`` read their common values.
 """
 from __future__ import annotations
 
@@ -143,3 +145,53 @@ def check_device(value: Any, key: str = "device") -> None:
     if index.isdigit() and int(index) >= torch.cuda.device_count():
         fail(f"{key}={value}, but this machine has {torch.cuda.device_count()} CUDA device(s); "
              f"pass {key}=cuda:0 .. cuda:{torch.cuda.device_count() - 1}")
+
+
+def load_config(name: str, argv: Sequence[str], checks: dict[str, Callable[[Any], Any]] | None = None) -> dict:
+    """``conf/<name>.yaml`` with ``key=value`` overrides (OmegaConf dotlist); unknown keys, unset
+    required values (``???``), a CUDA device on a machine without one and whatever ``checks``
+    (key -> a function raising ``UsageError``, e.g. that ``ckpt`` exists) refuse end the command in
+    one line before anything loads. Plain argument parsing instead of ``@hydra.main`` because
+    ``data=PATH`` / ``model=tiny`` would clash with the ``conf/data`` / ``conf/model`` config groups
+    of the trainer, and these commands want no Hydra output folders."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import ConfigKeyError
+
+    base = OmegaConf.load(CONF_DIR / f"{name}.yaml")
+    OmegaConf.set_struct(base, True)
+    bad = [a for a in argv if "=" not in a]
+    if bad:
+        fail(f"arguments must be key=value, got {bad} (see conf/{name}.yaml, e.g. ckpt=none)")
+    for arg in argv:  # one at a time, so the message names the key that is wrong
+        key = arg.partition("=")[0]
+        try:
+            OmegaConf.merge(base, OmegaConf.from_dotlist([arg]))
+        except ConfigKeyError:
+            fail(unknown_key_message(base, key))
+        except Exception as exc:  # a value of the wrong type for its key, unparsable text
+            fail(f"bad override {arg!r}: {str(exc).splitlines()[0]}")
+    cfg = OmegaConf.merge(base, OmegaConf.from_dotlist(list(argv)))
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:
+        fail(f"missing required value(s): {', '.join(k + '=...' for k in missing)} (see conf/{name}.yaml)")
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    if "device" in plain:
+        check_device(plain["device"])
+    for key, check in (checks or {}).items():
+        if key in plain:
+            reporting(check)(plain[key])
+    return plain
+
+
+def is_none(value: Any) -> bool:
+    """``none`` / ``null`` / empty on a command line (``ckpt=none``) or ``None`` in a config."""
+    return value is None or str(value).strip().lower() in ("none", "null", "")
+
+
+def resolve_device(device: str):
+    """``auto`` -> the CUDA GPU when there is one, else the CPU; anything else as torch reads it."""
+    import torch
+
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)

@@ -13,39 +13,21 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .geometry import world_to_pixels
+from .drawing import draw_tracks, grid_pixels, label_colours, project_frames, value_colours
 from .shards import dense_tracks, iter_samples
-
-
-def _colorise(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    lo, hi = (np.percentile(values[valid], [2, 98]) if valid.any() else (0.0, 1.0))
-    norm = np.clip((values - lo) / max(hi - lo, 1e-9), 0, 1)
-    img = cv2.applyColorMap((norm * 255).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
-    return np.where(valid[..., None], img, 0).astype(np.uint8)
-
-
-def _instance_colours(ids: np.ndarray) -> np.ndarray:
-    rng = np.random.default_rng(7)
-    palette = rng.integers(60, 255, size=(int(ids.max()) + 1, 3)).astype(np.uint8)
-    palette[0] = 40
-    return palette[ids]
 
 
 def sample_tracks_2d(sample: dict, grid: int = 12) -> tuple[np.ndarray, np.ndarray]:
     """Pixel positions (S,N,2) and in-front flags (S,N) of tracks of a grid of frame-0 pixels."""
     s, h, w = sample["depth"].shape
-    rows = np.linspace(0, h - 1, grid + 2)[1:-1].round().astype(int)
-    cols = np.linspace(0, w - 1, grid + 2)[1:-1].round().astype(int)
-    rr, cc = np.meshgrid(rows, cols, indexing="ij")
+    rows, cols = grid_pixels(np.ones((h, w), bool), grid * grid)
     if sample["meta"]["motion"] == "dense_rigid":
-        world = dense_tracks(sample)[:, rr.ravel(), cc.ravel()]
+        world = dense_tracks(sample)[:, rows, cols]
     elif sample["meta"]["motion"] == "sparse_tracks":
         world = sample["track_xyz"]
     else:
         return np.zeros((s, 0, 2)), np.zeros((s, 0), bool)
-    uv, z = zip(*(world_to_pixels(world[t], sample["cam2world"][t].astype(np.float64), sample["intrinsics"][t])
-                  for t in range(s)))
-    uv, z = np.stack(uv), np.stack(z)
+    uv, z = project_frames(world, sample["cam2world"], sample["intrinsics"])
     return uv, np.isfinite(uv).all(-1) & (z > 0)
 
 
@@ -54,23 +36,19 @@ def render_sample(sample: dict, num_frames: int = 4) -> np.ndarray:
     s = sample["rgb"].shape[0]
     frames = np.unique(np.linspace(0, s - 1, min(num_frames, s)).round().astype(int))
     uv, ok = sample_tracks_2d(sample)
-    colours = (np.random.default_rng(0).integers(0, 255, size=(uv.shape[1], 3))).tolist()
+    colours = np.random.default_rng(0).integers(0, 255, size=(uv.shape[1], 3))
     tiles_rgb, tiles_depth = [], []
     for t in frames:
-        img = np.ascontiguousarray(sample["rgb"][t].copy())
-        for n in range(uv.shape[1]):
-            pts = [tuple(int(round(c)) for c in uv[i, n]) for i in range(t + 1) if ok[i, n]]
-            if len(pts) > 1:
-                cv2.polylines(img, [np.array(pts, np.int32)], False, colours[n], 1, cv2.LINE_AA)
-            if pts:
-                cv2.circle(img, pts[-1], 2, colours[n], -1)
+        # whole pixels, the points in front joined across gaps, a plain dot at the last of them
+        img = draw_tracks(sample["rgb"][t], uv[: t + 1], ok[: t + 1], colours, radius=2, shift=0,
+                          head_aa=False, join_gaps=True)
         cv2.putText(img, f"t={t}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1)
         tiles_rgb.append(img)
         d = sample["depth"][t]
-        tiles_depth.append(_colorise(d, d > 0))
+        tiles_depth.append(value_colours(d, d > 0))
     rows = [np.concatenate(tiles_rgb, 1), np.concatenate(tiles_depth, 1)]
     if "instance_map" in sample:
-        inst = _instance_colours(sample["instance_map"])
+        inst = label_colours(sample["instance_map"], seed=7, low=60, high=255, background=40)
         pad = np.zeros((inst.shape[0], rows[0].shape[1] - inst.shape[1], 3), np.uint8)
         rows.append(np.concatenate([inst, pad], 1))
     return np.concatenate(rows, 0)

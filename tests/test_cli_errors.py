@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from model.predict import CheckpointNotFoundError, load_config, load_model, resolve_checkpoint
+from model.checkpoint import CheckpointNotFoundError, load_model, resolve_checkpoint
 from model.predict import main as predict_main
 from pipeline import cli
 
@@ -127,7 +127,7 @@ def test_predict_missing_checkpoint(tmp_path):
 
 
 def test_checkpoint_resolution(tmp_path):
-    """model.predict.resolve_checkpoint is the one check (load_model uses it too)."""
+    """model.checkpoint.resolve_checkpoint is the one check (load_model uses it too)."""
     (tmp_path / "run" / "checkpoints").mkdir(parents=True)
     with pytest.raises(CheckpointNotFoundError, match=r"no stage-\*.safetensors or step-\*.pt in .*run or .*run/checkpoints; pass ckpt=<"):
         load_model(tmp_path / "run")
@@ -155,10 +155,10 @@ def test_predict_and_evaluate_options(tmp_path, capsys):
     assert line == f"error: input={tmp_path / 'clip.mp4'} does not exist; pass input=<a folder of frames or a video file>"
     line = in_process_error(capsys, predict_main, ["ckpt=none"])
     assert line == "error: missing required value(s): input=... (see conf/predict.yaml)"
-    line = in_process_error(capsys, load_config, "evaluate", ["ckpt=none", "grouping.eps=0.01", "num_track=5"])
+    line = in_process_error(capsys, cli.load_config, "evaluate", ["ckpt=none", "grouping.eps=0.01", "num_track=5"])
     assert line.startswith("error: unknown key 'num_track'; did you mean num_tracks?")
     if not torch.cuda.is_available():
-        line = in_process_error(capsys, load_config, "evaluate", ["ckpt=none", "device=cuda:0"])
+        line = in_process_error(capsys, cli.load_config, "evaluate", ["ckpt=none", "device=cuda:0"])
         assert line.startswith("error: device=cuda:0, but torch ") and line.endswith(
             "; pass device=cpu (or device=auto: the GPU when there is one)")
 

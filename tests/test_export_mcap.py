@@ -6,7 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from model import export_mcap as ex
-from model import predict
+from pipeline.drawing import grid_indices
 from pipeline.sources.mcap import McapOptions, McapSource, _plain, _ProtobufDecoder
 from pipeline.sources.recording import RecordingOptions
 from pipeline.windows import WindowOptions
@@ -29,7 +29,7 @@ def prediction():
 
 def write(path, prediction, encoding):
     images, c2w, k, tracks = prediction
-    return ex.write_scene_mcap(path, images, c2w, k, tracks, 10.0, predict.grid_indices(H, W, 12), encoding=encoding,
+    return ex.write_scene_mcap(path, images, c2w, k, tracks, 10.0, grid_indices(H, W, 12), encoding=encoding,
                                point_stride=1, tail=2)
 
 

@@ -12,6 +12,8 @@ import torch
 from model import build_model
 from model import checkpoint as ckpt_io
 from model import predict
+from model.frames import resize_frames
+from pipeline import cli
 from pipeline import synthetic
 from pipeline.image_files import write_image
 
@@ -39,7 +41,7 @@ def run(frames_dir, tmp_path_factory):
 
 
 def test_released_resizing():
-    sizes = [predict.resize_frames([np.zeros((h, w, 3), np.uint8)], 518).shape[1:3]
+    sizes = [resize_frames([np.zeros((h, w, 3), np.uint8)], 518).shape[1:3]
              for h, w in ((480, 854), (500, 500), (854, 480), (60, 90))]
     assert sizes == [(294, 518), (518, 518), (518, 294), (350, 518)]
 
@@ -137,18 +139,34 @@ def test_video_input_and_grouping(frames_dir, tmp_path):
 
 
 def test_checkpoint_kinds(tmp_path):
+    """Every ckpt= kind loads the same weights; training checkpoints are told apart by their
+    entries (the trainer's component layout and the flat layout before it), not a format string."""
+    from train import checkpointing
+    from train.state import TrainState
+
     torch.manual_seed(1)
     model = build_model("tiny").eval()
     ref = {k: v.clone() for k, v in model.state_dict().items()}
     ckpt_io.save(model, tmp_path / "stage-I.safetensors")
-    torch.save({"format": "sm4rt-train/1", "model": model.state_dict(), "step": 3}, tmp_path / "step-00000003.pt")
-    torch.save({ckpt_io.to_released(k): v for k, v in model.state_dict().items()}, tmp_path / "sm4rt.pt")
-    for path, kind in ((tmp_path / "stage-I.safetensors", "platform"), (tmp_path / "step-00000003.pt", "trainer-step"),
-                       (tmp_path / "sm4rt.pt", "released"), (tmp_path, "platform")):  # folder: stage file first
-        loaded, info = predict.load_model(path, "tiny")
-        assert info["kind"] == kind and not info["random_weights"] and not loaded.training
+    opt = torch.optim.SGD(model.parameters(), lr=0.1)
+    (tmp_path / "run").mkdir()
+    components = checkpointing.save(tmp_path / "run", 7, {"model": model, "optimizer": opt, "train_state": TrainState(step=7)}, 0)
+    flat = tmp_path / "step-00000003.pt"  # the layout before components: step, stage, ... at the top
+    torch.save({"format": checkpointing.FORMAT, "model": model.state_dict(), "optimizer": opt.state_dict(),
+                "step": 3, "stage_index": 0, "stage": "I", "stage_step": 3, "stage_done": False,
+                "counters": {}, "data_position": {}, "rng": {}}, flat)
+    released = {ckpt_io.to_released(k): v for k, v in model.state_dict().items()}
+    torch.save(released, tmp_path / "sm4rt.pt")
+    torch.save({"model": released}, tmp_path / "wrapped.pt")  # released names under "model", nothing else
+    for path, kind in ((tmp_path / "stage-I.safetensors", "platform"), (components, "trainer-step"),
+                       (flat, "trainer-step"), (tmp_path / "run", "trainer-step"), (tmp_path / "sm4rt.pt", "released"),
+                       (tmp_path / "wrapped.pt", "released"), (tmp_path, "platform")):  # folder: stage file first
+        loaded, info = ckpt_io.load_model(path, "tiny")
+        assert info["kind"] == kind and not info["random_weights"] and not loaded.training, path
         for k, v in loaded.state_dict().items():
             assert torch.equal(v, ref[k]), k
+    assert not ckpt_io.is_training_checkpoint({"model": released})
+    assert not ckpt_io.is_training_checkpoint({"step": 3, "model": "not a state dict"})
 
 
 def test_bad_arguments_are_reported(capsys):
@@ -156,5 +174,5 @@ def test_bad_arguments_are_reported(capsys):
     for argv, message in ((["ckpt=none"], "error: missing required value(s): input=..."),
                           (["input=x", "ckpt=none", "no_such_key=1"], "error: unknown key 'no_such_key'")):
         with pytest.raises(SystemExit) as exc:
-            predict.load_config("predict", argv)
+            cli.load_config("predict", argv)
         assert exc.value.code == 2 and capsys.readouterr().err.startswith(message)

@@ -4,6 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pipeline.drawing import PALETTE, base_colours, grid_pixels, project_frames
 from train import targets, visualise
 from train.run import main_plain
 from train.validate import val_batches
@@ -16,43 +17,17 @@ def root(tmp_path_factory):
     return sample_shards(tmp_path_factory)
 
 
-def _rotation(rng):
-    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    return q * np.sign(np.linalg.det(q))
-
-
-def test_project_lands_at_known_pixels():
-    k = np.array([[100.0, 0, 20], [0, 100.0, 10], [0, 0, 1]])
-    c2w = np.stack([np.eye(4)] * 3)
-    c2w[1, :3, 3] = (1.0, 0.0, 0.0)  # frame 1: the camera moved 1 to the right
-    rng = np.random.default_rng(0)
-    c2w[2, :3, :3], c2w[2, :3, 3] = _rotation(rng), rng.normal(size=3)
-    # frame 2: a point 4 in front of camera 2, 0.2 right and 0.1 down of its axis
-    world2 = c2w[2, :3, :3] @ np.array([0.2, 0.1, 4.0]) + c2w[2, :3, 3]
-    points = np.array([[[1.0, 0.5, 5.0]], [[1.0, 0.5, 5.0]], [world2]])  # (S=3, n=1, 3)
-    uv, z = visualise.project(points, np.stack([k] * 3), c2w)
-    np.testing.assert_allclose(uv[:, 0], [[40.0, 20.0], [20.0, 20.0], [25.0, 12.5]], atol=1e-9)
-    np.testing.assert_allclose(z[:, 0], [5.0, 5.0, 4.0], atol=1e-9)
-
-
 def test_gt_tracks_project_back_to_their_frame0_pixels(root):
     """The targets' conventions: GT tracks of grid pixels, projected with the GT camera of frame 0,
     land on those pixels."""
     batch = next(val_batches([str(Path(root) / "kubric" / "validation")], 1, 6, 56, 56))
     tg = targets.prepare(batch, "cpu", jitter=False)
-    rows, cols = visualise.grid_pixels(tg["valid"][0, 0].numpy(), 64)
+    rows, cols = grid_pixels(tg["valid"][0, 0].numpy(), 64)
     assert 40 <= rows.size <= 64
-    uv, z = visualise.project(tg["tracks"][0][:, rows, cols].numpy(), tg["intrinsics"][0].numpy(),
-                              tg["cam2world"][0].numpy())
+    uv, z = project_frames(tg["tracks"][0][:, rows, cols].numpy(), tg["cam2world"][0].numpy(),
+                           tg["intrinsics"][0].numpy())
     np.testing.assert_allclose(uv[0], np.stack([cols, rows], axis=1), atol=1e-3)
     np.testing.assert_allclose(z[0], tg["depth"][0, 0][rows, cols].numpy(), rtol=1e-5)
-
-
-def test_grid_pixels_keep_valid_only():
-    valid = np.ones((30, 40), bool)
-    valid[:, :20] = False
-    rows, cols = visualise.grid_pixels(valid, 64)
-    assert rows.size == 32 and (cols >= 20).all() and (rows > 0).all() and (rows < 29).all()
 
 
 def test_assignment_map_colours_per_base():
@@ -63,25 +38,25 @@ def test_assignment_map_colours_per_base():
     image = np.zeros((2, 3, 3))
     opaque = visualise.assignment_map(image, weights, alpha=1.0)
     assert opaque.dtype == np.uint8 and opaque.shape == (2, 3, 3)
-    np.testing.assert_array_equal(opaque, visualise.PALETTE[labels])
+    np.testing.assert_array_equal(opaque, PALETTE[labels])
     half = visualise.assignment_map(np.ones((2, 3, 3)), labels, num_bases=4, alpha=0.5)
-    np.testing.assert_array_equal(half, np.round(127.5 + visualise.PALETTE[labels] / 2.0).astype(np.uint8))
-    many = visualise.base_colours(30)
+    np.testing.assert_array_equal(half, np.round(127.5 + PALETTE[labels] / 2.0).astype(np.uint8))
+    many = base_colours(30)
     assert len({tuple(c) for c in many}) == 30
-    np.testing.assert_array_equal(many[:10], visualise.base_colours(10))
+    np.testing.assert_array_equal(many[:10], base_colours(10))
 
 
-def test_draw_tracks_polyline_and_cuts():
+def test_track_picture_polyline_and_cuts():
     black = np.zeros((20, 20, 3), np.uint8)
     uv = np.array([[[2.0, 5.0]], [[10.0, 5.0]], [[16.0, 5.0]]])  # (S=3, n=1, 2): along row 5
     z = np.ones((3, 1))
-    img = visualise.draw_tracks(black, [(uv, z, (255, 0, 0))])
+    img = visualise.track_picture(black, [(uv, z, (255, 0, 0))])
     assert (img[5, 3:15, 0] > 100).all() and (img[5, 3:15, 1:] == 0).all()
     assert img[10:, :].max() == 0  # nothing far from the line
     z[1] = -1.0  # the middle point is behind the camera: no segment left to draw, only the end dot
-    cut = visualise.draw_tracks(black, [(uv, z, (0, 255, 0))])
+    cut = visualise.track_picture(black, [(uv, z, (0, 255, 0))])
     assert cut[5, 6:12].max() == 0 and cut[5, 16, 1] > 100
-    big = visualise.draw_tracks(black, [(uv, np.ones((3, 1)), (0, 0, 255))], scale=4)
+    big = visualise.track_picture(black, [(uv, np.ones((3, 1)), (0, 0, 255))], scale=4)
     assert big.shape == (80, 80, 3)
     assert big[5 * 4 + 1, 20:50, 2].min() > 100  # pixel centre v = 5 -> 5 * 4 + 1.5 after upscaling
     assert black.max() == 0  # the input is not drawn on

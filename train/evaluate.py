@@ -64,7 +64,8 @@ from .benchmarks.tracks import depth_test_visibility as visibility  # noqa: F401
 
 
 def evaluate(cfg: dict) -> dict:
-    from model.predict import load_model, resolve_device
+    from model.checkpoint import load_model
+    from pipeline.cli import resolve_device
 
     from .benchmarks.inference import Inference
 
@@ -142,7 +143,7 @@ def benchmark_config(argv: Sequence[str]):
     misspelt switch is an error. ``ckpt`` is optional here (``predictions=`` instead)."""
     from omegaconf import OmegaConf
 
-    from model.predict import CONF_DIR
+    from pipeline.cli import CONF_DIR
 
     names = [a.split("=", 1)[1] for a in argv if a.startswith("benchmark=")]
     rest = [a for a in argv if not a.startswith("benchmark=")]
@@ -187,7 +188,8 @@ def run_benchmark(cfg) -> dict | None:
 
 
 def main(argv: Sequence[str] | None = None) -> dict | None:
-    from model.predict import load_config
+    from model.checkpoint import resolve_checkpoint
+    from pipeline.cli import load_config
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if any(a in ("-h", "--help") for a in argv):
@@ -195,7 +197,7 @@ def main(argv: Sequence[str] | None = None) -> dict | None:
         raise SystemExit(0)
     if any(a.startswith("benchmark=") for a in argv):
         return run_benchmark(benchmark_config(argv))
-    return evaluate(load_config("evaluate", argv))
+    return evaluate(load_config("evaluate", argv, checks={"ckpt": resolve_checkpoint}))
 
 
 if __name__ == "__main__":

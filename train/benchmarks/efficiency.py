@@ -86,7 +86,7 @@ def count_flops(model_cfg, frames: int, height: int, width: int) -> dict:
 
 def _frames_for(bench: "Efficiency", n: int, frames: int, size) -> list[tuple[str, np.ndarray]]:
     """(name, uint8 (S, H, W, 3) at ``size``) per input video."""
-    from model.predict import resize_frames
+    from model.frames import resize_frames
 
     h, w = size
     if bench.cfg["source"] == "random":
@@ -185,7 +185,7 @@ class Efficiency(Benchmark):
         ck = checkpoint_info(ctx.ckpt)
         want_cuda = ctx.device in ("auto", "cuda") or str(ctx.device).startswith("cuda")
         cuda = want_cuda and torch.cuda.is_available()
-        from model.predict import is_none
+        from pipeline.cli import is_none
 
         if cuda or not is_none(ctx.ckpt):  # a checkpoint carries its config; ckpt=none on CPU needs no weights
             model = Inference.load(ctx.ckpt, ctx.model, ctx.device if cuda else "cpu", ctx.seed)

@@ -24,13 +24,14 @@ OUTPUT_KEYS = ("depth", "cam2world", "intrinsics", "points", "points0", "tracks"
 def resolve_checkpoint(ckpt: Any) -> Path | None:
     """The file ``load_model`` would read for ``ckpt=`` (a folder -> its newest checkpoint);
     None for ``none`` (random weights)."""
-    from model.predict import _find_in_folder, is_none
+    from model.checkpoint import find_in_folder
+    from pipeline.cli import is_none
 
     if is_none(ckpt):
         return None
     path = Path(str(ckpt))
     if path.is_dir():
-        path = _find_in_folder(path)
+        path = find_in_folder(path)
     if not path.exists():
         raise SystemExit(f"checkpoint {path} not found")
     return path
@@ -46,7 +47,8 @@ class Inference:
     @classmethod
     def load(cls, ckpt, model_cfg="giant", device="auto", seed: int = 0, local_rank: int = 0,
              long_side: int = 518) -> "Inference":
-        from model.predict import load_model, resolve_device
+        from model.checkpoint import load_model
+        from pipeline.cli import resolve_device
 
         dev = resolve_device(device)
         if dev.type == "cuda" and dev.index is None:
@@ -60,8 +62,8 @@ class Inference:
         return contextlib.nullcontext()
 
     def resize(self, frames) -> np.ndarray:
-        """uint8 (S, H, W, 3) frames -> the model's input size (``model.predict.resize_frames``)."""
-        from model.predict import resize_frames
+        """uint8 (S, H, W, 3) frames -> the model's input size (``model.frames.resize_frames``)."""
+        from model.frames import resize_frames
 
         return resize_frames(list(frames), self.long_side)
 
