@@ -1,6 +1,6 @@
 """Checkpoint -> model on a device, and one forward pass on a clip, for the benchmarks' predict half.
 
-Loading is ``model.predict.load_model``'s (every checkpoint kind it accepts; ``none`` = random
+Loading is ``model.checkpoint.load_model``'s (every checkpoint kind it accepts; ``none`` = random
 weights of ``model=`` for smoke tests, announced loudly). On CUDA the forward pass runs under
 bf16 autocast (the model keeps its float32 heads, see ``model.sm4rt``); on CPU in float32, which
 is what tiny models in tests use. Frames are resized as ``model.predict`` does (long side
