@@ -39,8 +39,8 @@ Public API
 Modules: ``model.trunk`` (scene geometry encoder), ``model.dpt`` / ``model.heads`` (depth head,
 base head, motion head), ``model.camera`` (camera head, pose decoding, unprojection),
 ``model.motion_encoder``, ``model.dense_motion``, ``model.se3`` (``exp``, ``exp_rt``,
-``transform_points``, ``apply``, ``invert``, ``hat``), ``model.checkpoint`` (``load_official``,
-``load_da3``, ``save``, ``load``). Groups for freezing: ``SM4RT.SCENE_MODULES`` and
+``transform_points``, ``apply``, ``invert``, ``hat``, ``log``, ``log_sequence``), ``model.checkpoint``
+(``load_official``, ``load_da3``, ``save``, ``load``; ``load_model`` for any ``ckpt=`` value). Groups for freezing: ``SM4RT.SCENE_MODULES`` and
 ``SM4RT.MOTION_MODULES`` (attribute names).
 
 Precision: on CUDA the trunk and motion encoder run under bf16 autocast (``bf16_autocast``);

@@ -229,9 +229,10 @@ RANDOM_BANNER = """
 ##########################################################################
 """
 CKPT_KINDS = "a .safetensors file, a trainer step-*.pt, a run folder, the released sm4rt.pt, or ckpt=none (random weights)"
-# Entries a training checkpoint holds beside ``model`` (the trainer's components; before them its
-# step and stage were top-level keys). A released file has tensors only, or just ``model``.
-TRAINING_KEYS = ("train_state", "optimizer", "step", "stage")
+# What a training checkpoint of ours holds beside ``model``: the trainer's ``train_state`` component,
+# or (the layout before components) its step and stage as top-level keys. The released trainer's
+# checkpoint-last.pth has model, optimizer, epoch and step, but no stage: it stays "released".
+TRAIN_STATE_KEY, FLAT_LAYOUT_KEYS = "train_state", ("step", "stage")
 
 
 class CheckpointNotFoundError(cli.UsageError, FileNotFoundError):
@@ -265,9 +266,9 @@ def resolve_checkpoint(ckpt: Any) -> Path | None:
 
 
 def is_training_checkpoint(state: Any) -> bool:
-    """A dict holding our state dict under ``model`` and some of the trainer's other entries."""
+    """A dict holding our state dict under ``model`` beside the trainer's state (either layout)."""
     return (isinstance(state, Mapping) and isinstance(state.get("model"), Mapping)
-            and any(key in state for key in TRAINING_KEYS))
+            and (TRAIN_STATE_KEY in state or all(key in state for key in FLAT_LAYOUT_KEYS)))
 
 
 def load_model(ckpt: Any, model_cfg: Any = "giant", device: str | torch.device = "cpu", seed: int = 0):

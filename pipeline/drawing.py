@@ -132,12 +132,6 @@ def splat(points_world: np.ndarray, colours: np.ndarray, cam2world, intrinsics, 
     return canvas
 
 
-def _runs(ok: np.ndarray) -> list[np.ndarray]:
-    """Index runs of consecutive True entries of a 1-D mask."""
-    idx = np.flatnonzero(ok)
-    return np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if idx.size else []
-
-
 def draw_tracks(image: np.ndarray, uv: np.ndarray, ok: np.ndarray, colours, *, radius: int = 2,
                 shift: int = 4, head_aa: bool = True, join_gaps: bool = False) -> np.ndarray:
     """Pixel trajectories ``uv`` (T, n, 2) drawn as anti-aliased polylines on a copy of ``image``.
@@ -154,12 +148,12 @@ def draw_tracks(image: np.ndarray, uv: np.ndarray, ok: np.ndarray, colours, *, r
     per_track = np.ndim(colours) == 2
     for n in range(uv.shape[1]):
         colour = tuple(int(c) for c in (colours[n] if per_track else colours))
-        runs = [np.flatnonzero(ok[:, n])] if join_gaps else _runs(ok[:, n])
+        existing = np.flatnonzero(ok[:, n])
+        runs = [existing] if join_gaps else np.split(existing, np.flatnonzero(np.diff(existing) > 1) + 1)
         for r in runs:
             if len(r) > 1:
                 cv2.polylines(img, [fixed[r, n].reshape(-1, 1, 2)], False, colour, 1, cv2.LINE_AA, shift)
-        head = (runs[0][-1] if runs and len(runs[0]) else None) if join_gaps else (len(ok) - 1 if ok[-1, n] else None)
-        if head is not None:
-            cv2.circle(img, tuple(int(x) for x in fixed[head, n]), radius << shift, colour, -1,
+        if existing.size and (join_gaps or existing[-1] == len(ok) - 1):
+            cv2.circle(img, tuple(int(x) for x in fixed[existing[-1], n]), radius << shift, colour, -1,
                        cv2.LINE_AA if head_aa else cv2.LINE_8, shift)
     return img

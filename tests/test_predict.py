@@ -158,15 +158,18 @@ def test_checkpoint_kinds(tmp_path):
     released = {ckpt_io.to_released(k): v for k, v in model.state_dict().items()}
     torch.save(released, tmp_path / "sm4rt.pt")
     torch.save({"model": released}, tmp_path / "wrapped.pt")  # released names under "model", nothing else
+    # the released trainer's checkpoint-last.pth layout (its pickled args left out): a step, no stage
+    torch.save({"model": released, "optimizer": {}, "epoch": 2, "step": 5}, tmp_path / "checkpoint-last.pth")
     for path, kind in ((tmp_path / "stage-I.safetensors", "platform"), (components, "trainer-step"),
                        (flat, "trainer-step"), (tmp_path / "run", "trainer-step"), (tmp_path / "sm4rt.pt", "released"),
-                       (tmp_path / "wrapped.pt", "released"), (tmp_path, "platform")):  # folder: stage file first
+                       (tmp_path / "wrapped.pt", "released"), (tmp_path / "checkpoint-last.pth", "released"),
+                       (tmp_path, "platform")):  # folder: stage file first
         loaded, info = ckpt_io.load_model(path, "tiny")
         assert info["kind"] == kind and not info["random_weights"] and not loaded.training, path
         for k, v in loaded.state_dict().items():
             assert torch.equal(v, ref[k]), k
     assert not ckpt_io.is_training_checkpoint({"model": released})
-    assert not ckpt_io.is_training_checkpoint({"step": 3, "model": "not a state dict"})
+    assert not ckpt_io.is_training_checkpoint({"step": 3, "stage": "I", "model": "not a state dict"})
 
 
 def test_bad_arguments_are_reported(capsys):
