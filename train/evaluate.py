@@ -14,9 +14,10 @@ the same shards on Table 4's protocol):
     python -m train.evaluate ckpt=<checkpoint | none> [model=giant|tiny] [data=<shards: folder, .tar>]
                              [out=outputs/evaluate] [grouping.enabled=true] [frames=24] [max_samples=N] ...
 
-``key=value`` overrides of ``conf/evaluate.yaml`` (same checkpoint rules as ``model.predict``, ``model.checkpoint.load_model``:
-platform ``.safetensors``, trainer ``step-*.pt``, a run folder, the released ``sm4rt.pt``, or
-``none`` = random ``model=`` weights for smoke tests, announced loudly). ``data=null`` evaluates
+``key=value`` overrides of ``conf/evaluate.yaml`` (same checkpoint rules as ``model.predict``,
+``model.checkpoint.load_model``: platform ``.safetensors``, trainer ``step-*.pt``, a run folder,
+the released ``sm4rt.pt``, or ``none`` = random ``model=`` weights for smoke tests, announced
+loudly). ``data=null`` evaluates
 the built-in sample's validation shards (made under ``sample.root`` on first use).
 
 Per video (a ``dense_rigid`` shard sample; the clip is its first ``frames`` frames), the model
