@@ -17,8 +17,8 @@ the same shards on Table 4's protocol):
 ``key=value`` overrides of ``conf/evaluate.yaml`` (same checkpoint rules as ``model.predict``,
 ``model.checkpoint.load_model``: platform ``.safetensors``, trainer ``step-*.pt``, a run folder,
 the released ``sm4rt.pt``, or ``none`` = random ``model=`` weights for smoke tests, announced
-loudly). ``data=null`` evaluates
-the built-in sample's validation shards (made under ``sample.root`` on first use).
+loudly). ``data=null`` evaluates the built-in sample's validation shards (made under
+``sample.root`` on first use).
 
 Per video (a ``dense_rigid`` shard sample; the clip is its first ``frames`` frames), the model
 runs on the RGB in [0, 1] (eval mode, P0 = predicted frame-0 points) and is scored with
