@@ -81,8 +81,6 @@ def track_frames(images, tracks, cam2world, intrinsics, num_tracks: int = 400, t
 
 def predict(cfg: dict) -> dict:
     """Run the whole command on a resolved config (see conf/predict.yaml); returns the summary."""
-    from . import dense_motion
-
     t_start = time.perf_counter()
     out_dir = Path(cfg["out"])
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -105,36 +103,58 @@ def predict(cfg: dict) -> dict:
     arrays = {k: out[k][0].float().cpu().numpy() for k in
               ("depth", "depth_conf", "cam2world", "intrinsics", "points", "points0", "weights", "twists",
                "twists_raw", "tracks")}
-    g = cfg["grouping"]
     grouping_info = None
-    if g["enabled"]:
-        from .grouping import adaptive_grouping
+    if cfg["grouping"]["enabled"]:
+        grouping_info = group(out, model, cfg["grouping"], int(cfg.get("seed", 0)), arrays)
+    files = write_outputs(cfg, out_dir, images, names, fps, arrays, ckpt_info["random_weights"])
 
-        res = adaptive_grouping(out.weights, eps=g["eps"], min_samples=g["min_samples"],
-                                min_cluster_size=g["min_cluster_size"], revert_threshold=g["revert_threshold"],
-                                backend=g["backend"], fit_points=g["fit_points"], seed=int(cfg.get("seed", 0)))
-        with torch.inference_mode():
-            tracks = dense_motion.tracks(res.weights, out.twists, out.points0,
-                                         recenter_compose=not model.cfg.official_inference)
-        arrays.update(weights_raw=arrays["weights"], tracks_raw=arrays["tracks"],
-                      weights=res.weights[0].float().cpu().numpy(), tracks=tracks[0].float().cpu().numpy(),
-                      labels=res.labels[0])
-        grouping_info = {"clusters": res.num_clusters[0], "noise_fraction": res.noise_fraction[0],
-                         "reverted": int(res.reverted.sum()), "backend": res.backend}
+    summary = {"input": str(cfg["input"]), "frames": s, "size_hw": [h, w], "fps": fps, "device": str(device),
+               "checkpoint": ckpt_info, "num_bases": int(arrays["weights"].shape[-1]),
+               "official_inference": bool(model.cfg.official_inference), "grouping": grouping_info, "files": files,
+               "seconds": {"model": round(t_model, 3), "total": round(time.perf_counter() - t_start, 3)},
+               "config": cfg}
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    if ckpt_info["random_weights"]:
+        print(RANDOM_BANNER.format(name=ckpt_info["model"]), file=sys.stderr, flush=True)
+    print(f"wrote {out_dir}: {', '.join(k for k in files)} (model {t_model:.2f} s)", flush=True)
+    return summary
 
+
+def group(out, model, g: dict, seed: int, arrays: dict) -> dict:
+    """Adaptive grouping of the weights and the tracks recomposed from the grouped weights, into
+    ``arrays`` (the ungrouped ones kept as ``*_raw``); returns what the summary says of it."""
+    from .dense_motion import tracks as recompose
+    from .grouping import adaptive_grouping
+
+    res = adaptive_grouping(out.weights, eps=g["eps"], min_samples=g["min_samples"],
+                            min_cluster_size=g["min_cluster_size"], revert_threshold=g["revert_threshold"],
+                            backend=g["backend"], fit_points=g["fit_points"], seed=seed)
+    with torch.inference_mode():
+        tracks = recompose(res.weights, out.twists, out.points0, recenter_compose=not model.cfg.official_inference)
+    arrays.update(weights_raw=arrays["weights"], tracks_raw=arrays["tracks"],
+                  weights=res.weights[0].float().cpu().numpy(), tracks=tracks[0].float().cpu().numpy(),
+                  labels=res.labels[0])
+    return {"clusters": res.num_clusters[0], "noise_fraction": res.noise_fraction[0],
+            "reverted": int(res.reverted.sum()), "backend": res.backend}
+
+
+def write_outputs(cfg: dict, out_dir: Path, images: np.ndarray, names: list[str], fps: float, arrays: dict,
+                  random_weights: bool) -> dict[str, Any]:
+    """The files ``cfg["outputs"]`` asks for (module doc); returns their names by kind."""
     files: dict[str, Any] = {}
-    o = cfg["outputs"]
+    o, grouped = cfg["outputs"], "labels" in arrays
+    s, h, w = images.shape[:3]
     if o["npz"]:
         p = out_dir / "predictions.npz"
         np.savez(p, images=images, frame_names=np.array(names), fps=np.float64(fps),
-                 random_weights=np.bool_(ckpt_info["random_weights"]), **arrays)
+                 random_weights=np.bool_(random_weights), **arrays)
         files["npz"] = p.name
     if o["assignment"]:
         from pipeline.image_files import write_image
 
-        write_image(out_dir / "assignment.png", pca_colours(arrays["weights_raw" if g["enabled"] else "weights"]))
+        write_image(out_dir / "assignment.png", pca_colours(arrays["weights_raw" if grouped else "weights"]))
         files["assignment"] = "assignment.png"
-        if g["enabled"]:
+        if grouped:
             write_image(out_dir / "groups.png", label_colours(arrays["labels"]))
             files["groups"] = "groups.png"
     if o["video"]:
@@ -160,17 +180,7 @@ def predict(cfg: dict) -> dict:
                                   point_stride=int(m["point_stride"]), tail=int(m["tail"]),
                                   jpeg_quality=int(m["jpeg_quality"]))
         files["mcap"] = {"path": "scene.mcap", "encoding": encoding, "messages": counts}
-
-    summary = {"input": str(cfg["input"]), "frames": s, "size_hw": [h, w], "fps": fps, "device": str(device),
-               "checkpoint": ckpt_info, "num_bases": int(arrays["weights"].shape[-1]),
-               "official_inference": bool(model.cfg.official_inference), "grouping": grouping_info, "files": files,
-               "seconds": {"model": round(t_model, 3), "total": round(time.perf_counter() - t_start, 3)},
-               "config": cfg}
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    if ckpt_info["random_weights"]:
-        print(RANDOM_BANNER.format(name=ckpt_info["model"]), file=sys.stderr, flush=True)
-    print(f"wrote {out_dir}: {', '.join(k for k in files)} (model {t_model:.2f} s)", flush=True)
-    return summary
+    return files
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
