@@ -22,19 +22,15 @@ OUTPUT_KEYS = ("depth", "cam2world", "intrinsics", "points", "points0", "tracks"
 
 
 def resolve_checkpoint(ckpt: Any) -> Path | None:
-    """The file ``load_model`` would read for ``ckpt=`` (a folder -> its newest checkpoint);
-    None for ``none`` (random weights)."""
-    from model.checkpoint import find_in_folder
-    from pipeline.cli import is_none
+    """The file ``load_model`` would read for ``ckpt=`` (``model.checkpoint.resolve_checkpoint``);
+    None for ``none`` (random weights). A missing one ends the run with that message."""
+    from model.checkpoint import CheckpointNotFoundError
+    from model.checkpoint import resolve_checkpoint as resolve
 
-    if is_none(ckpt):
-        return None
-    path = Path(str(ckpt))
-    if path.is_dir():
-        path = find_in_folder(path)
-    if not path.exists():
-        raise SystemExit(f"checkpoint {path} not found")
-    return path
+    try:
+        return resolve(ckpt)
+    except CheckpointNotFoundError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 @dataclass
