@@ -1,6 +1,6 @@
 """Checkpoint -> model on a device, and one forward pass on a clip, for the benchmarks' predict half.
 
-Loading is ``model.predict.load_model``'s (every checkpoint kind it accepts; ``none`` = random
+Loading is ``model.checkpoint.load_model``'s (every checkpoint kind it accepts; ``none`` = random
 weights of ``model=`` for smoke tests, announced loudly). On CUDA the forward pass runs under
 bf16 autocast (the model keeps its float32 heads, see ``model.sm4rt``); on CPU in float32, which
 is what tiny models in tests use. Frames are resized as ``model.predict`` does (long side
@@ -22,18 +22,15 @@ OUTPUT_KEYS = ("depth", "cam2world", "intrinsics", "points", "points0", "tracks"
 
 
 def resolve_checkpoint(ckpt: Any) -> Path | None:
-    """The file ``load_model`` would read for ``ckpt=`` (a folder -> its newest checkpoint);
-    None for ``none`` (random weights)."""
-    from model.predict import _find_in_folder, is_none
+    """The file ``load_model`` would read for ``ckpt=`` (``model.checkpoint.resolve_checkpoint``);
+    None for ``none`` (random weights). A missing one ends the run with that message."""
+    from model.checkpoint import CheckpointNotFoundError
+    from model.checkpoint import resolve_checkpoint as resolve
 
-    if is_none(ckpt):
-        return None
-    path = Path(str(ckpt))
-    if path.is_dir():
-        path = _find_in_folder(path)
-    if not path.exists():
-        raise SystemExit(f"checkpoint {path} not found")
-    return path
+    try:
+        return resolve(ckpt)
+    except CheckpointNotFoundError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 @dataclass
@@ -46,7 +43,8 @@ class Inference:
     @classmethod
     def load(cls, ckpt, model_cfg="giant", device="auto", seed: int = 0, local_rank: int = 0,
              long_side: int = 518) -> "Inference":
-        from model.predict import load_model, resolve_device
+        from model.checkpoint import load_model
+        from pipeline.cli import resolve_device
 
         dev = resolve_device(device)
         if dev.type == "cuda" and dev.index is None:
@@ -60,8 +58,8 @@ class Inference:
         return contextlib.nullcontext()
 
     def resize(self, frames) -> np.ndarray:
-        """uint8 (S, H, W, 3) frames -> the model's input size (``model.predict.resize_frames``)."""
-        from model.predict import resize_frames
+        """uint8 (S, H, W, 3) frames -> the model's input size (``model.frames.resize_frames``)."""
+        from model.frames import resize_frames
 
         return resize_frames(list(frames), self.long_side)
 
