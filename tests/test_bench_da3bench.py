@@ -151,7 +151,8 @@ def test_predict_half_writes_cameras_of_the_sampled_frames(tmp_path):
     root, out = tmp_path / "bench", tmp_path / "out"
     write_7scenes(root, "heads", random_w2c(4, 11))
     res = evaluate.main(["benchmark=da3bench", f"benchmark.root={root}", "ckpt=none", "model=tiny", "device=cpu",
-                         "benchmark.long_side=28", "benchmark.subsets=[7scenes]", f"out={out}", "benchmark.workers=1"])
+                         "benchmark.long_side=28", "benchmark.subsets=[7scenes]", f"out={out}", "benchmark.workers=1",
+                         "benchmark.fusion=voxel_means"])  # the recon fails on the missing mesh either way
     arrays = core.load_npz(out / "predictions/7scenes/heads.npz")
     assert set(arrays) == {"cam2world", "depth", "intrinsics"} and arrays["cam2world"].shape == (4, 4, 4)
     assert arrays["depth"].shape[0] == 4 and arrays["intrinsics"].shape == (4, 3, 3)

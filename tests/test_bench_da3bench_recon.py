@@ -12,8 +12,8 @@ from train import evaluate
 from train.benchmarks import core
 from train.benchmarks import da3bench_geometry as geo
 from train.benchmarks.ply import read_ply, write_ply
-from train.metrics.reconstruction import (VoxelMeans, backproject, da3_ransac_sim3, sample_mesh_surface,
-                                          voxel_down_sample)
+from train.metrics.reconstruction import (VoxelMeans, backproject, da3_ransac_sim3, require_open3d,
+                                          sample_mesh_surface, voxel_down_sample)
 
 from .da3bench_files import write_7scenes, write_7scenes_recon, write_hiroom, write_hiroom_recon, write_png16
 
@@ -70,6 +70,16 @@ def _hiroom(root, scene="x/y/s1", alias=True):
     (root / "hiroom/fused_pcd").mkdir(parents=True, exist_ok=True)
     write_ply(root / "hiroom/fused_pcd" / "x-y-s1.ply", _lattice())
     return c2w
+
+
+def needs_open3d(fusion="tsdf"):
+    """Skip a ``tsdf`` case where Open3D cannot be imported (its wheel is in ``dev``: only a missing
+    system library gets here); ``voxel_means`` never needs it."""
+    if fusion == "tsdf":
+        try:
+            require_open3d()
+        except ImportError as exc:
+            pytest.skip(str(exc))
 
 
 def _run(root, pdir, out, *extra):
@@ -178,35 +188,51 @@ def test_eth3d_masks_occlusion_and_gt_depth(tmp_path):
 # ---- the command
 
 
-def test_oracle_gives_f1_one_and_chamfer_zero_through_the_command(tmp_path):
+@pytest.mark.parametrize("fusion", ["tsdf", "voxel_means"])
+def test_oracle_gives_f1_one_and_chamfer_zero_through_the_command(tmp_path, fusion):
+    needs_open3d(fusion)
     root, pdir, out = tmp_path / "bench", tmp_path / "pred", tmp_path / "out"
     c2w = _hiroom(root)
     garbage = (0, slice(10, 14), slice(10, 15))  # view 0's aliased block at half resolution: masked away
     core.write_npz(pdir / "hiroom/x-y-s1.npz", _prediction(c2w, garbage=garbage))
-    res = _run(root, pdir, out, "benchmark.subsets=[hiroom]")
+    res = _run(root, pdir, out, "benchmark.subsets=[hiroom]", f"benchmark.fusion={fusion}")
     assert not res["incomplete"], res["videos"]["failed"]
     m = res["metrics"]["ransac_umeyama_sim3"]["hiroom"]
-    assert m["f1"] == 1.0 and m["overall"] < 1e-5 and m["scenes"] == 1
+    assert m["f1"] == 1.0 and m["scenes"] == 1
     assert res["metrics"]["da3"]["hiroom"]["auc_3"] == pytest.approx(1.0)
     assert _rows(out)["x-y-s1"]["recon"]["sim3_scale"] == pytest.approx(1 / SIM_S, rel=1e-5)
     md = (out / "results.md").read_text()
     assert "| ours (this run) | 100.00 | — | not done | — | — |" in md and "89.89" in md
-    assert "fusion" in res["protocol"]["reconstruction"] and "DEVIATION" in res["protocol"]["reconstruction"]["fusion"]
+    label = res["protocol"]["reconstruction"]["fusion"]
+    if fusion == "tsdf":  # DA3's fusion: 1M samples on the TSDF mesh of the plane; acc is set by the GT's 3 cm lattice
+        assert label.startswith("tsdf: DA3 fuse3d") and "DEVIATION" not in label + md
+        assert "fusion=DA3's Open3D TSDF + 1M mesh samples" in md
+        assert m["overall"] < 0.012 and m["comp"] < 0.004
+    else:  # every pixel back-projects onto a lattice point
+        assert label.startswith("DEVIATION") and "fusion=back-projection + voxel means (DEVIATION" in md
+        assert m["overall"] < 1e-5
 
     # without the aliasing mask the garbage depth (50 m) is fused: precision drops
     (root / "hiroom/data/x/y/s1/aliasing_mask/0000.png").unlink()
-    res = _run(root, pdir, tmp_path / "out2", "benchmark.subsets=[hiroom]")
+    res = _run(root, pdir, tmp_path / "out2", "benchmark.subsets=[hiroom]", f"benchmark.fusion={fusion}")
     assert res["metrics"]["ransac_umeyama_sim3"]["hiroom"]["f1"] < 0.99
 
 
+@pytest.mark.parametrize("fusion", ["tsdf", "voxel_means"])
 @pytest.mark.parametrize("offset, f1", [(0.02, 1.0), (0.06, 0.0)])
-def test_a_known_offset_gives_the_known_chamfer(tmp_path, offset, f1):
+def test_a_known_offset_gives_the_known_chamfer(tmp_path, offset, f1, fusion):
+    needs_open3d(fusion)
     root, pdir = tmp_path / "bench", tmp_path / "pred"
     c2w = _hiroom(root, alias=False)
     core.write_npz(pdir / "hiroom/x-y-s1.npz", _prediction(c2w, offset=offset))
-    m = _run(root, pdir, tmp_path / "out", "benchmark.subsets=[hiroom]")["metrics"]["ransac_umeyama_sim3"]["hiroom"]
-    assert m["acc"] == pytest.approx(offset, abs=1e-5) and m["comp"] == pytest.approx(offset, abs=1e-5)
-    assert m["overall"] == pytest.approx(offset, abs=1e-5) and m["f1"] == f1  # HiRoom threshold 0.05 m
+    res = _run(root, pdir, tmp_path / "out", "benchmark.subsets=[hiroom]", f"benchmark.fusion={fusion}")
+    m = res["metrics"]["ransac_umeyama_sim3"]["hiroom"]
+    assert m["f1"] == f1  # HiRoom threshold 0.05 m: every point 0.02 m (within) or 0.06 m (beyond) off
+    if fusion == "voxel_means":  # points on the lattice, shifted: the exact distances
+        assert m["acc"] == pytest.approx(offset, abs=1e-5) and m["comp"] == pytest.approx(offset, abs=1e-5)
+        assert m["overall"] == pytest.approx(offset, abs=1e-5)
+    else:  # the TSDF surface is the shifted plane; its samples lie between lattice points
+        assert offset <= m["acc"] < np.hypot(offset, 0.015 * np.sqrt(2)) and offset <= m["comp"] < offset + 0.004
 
 
 def test_7scenes_mesh_gt_and_bad_inputs_per_scene(tmp_path):
@@ -228,7 +254,8 @@ def test_7scenes_mesh_gt_and_bad_inputs_per_scene(tmp_path):
     core.write_npz(pdir / "7scenes/heads.npz", {"cam2world": pred["cam2world"]})  # no depth
     core.write_npz(pdir / "7scenes/office.npz", {**pred, "depth": pred["depth"][:3]})  # wrong frame count
     core.write_npz(pdir / "7scenes/pumpkin.npz", {**pred, "cam2world": np.tile(np.eye(4, dtype=np.float32), (5, 1, 1))})
-    res = _run(root, pdir, out, "benchmark.subsets=[7scenes]", "benchmark.gt_samples=200000")
+    res = _run(root, pdir, out, "benchmark.subsets=[7scenes]", "benchmark.gt_samples=200000",
+               "benchmark.fusion=voxel_means")  # fusion-agnostic checks: the exact path, no Open3D
     assert res["incomplete"] and core.exit_code(res) == 1
     rec = _rows(out)
     assert rec["chess"]["recon"]["f1"] == 1.0 and rec["chess"]["recon"]["overall"] < 0.02
@@ -257,7 +284,7 @@ def test_da3s_own_mini_npz_scores_the_same(tmp_path):
     np.savez_compressed(pdir / "hiroom/x-y-s1.npz", depth=np.round(p["depth"], 8),
                         conf=np.ones_like(p["depth"]), extrinsics=invert_se3(p["cam2world"].astype(np.float64))[:, :3],
                         intrinsics=p["intrinsics"])
-    res = _run(root, pdir, tmp_path / "out", "benchmark.subsets=[hiroom]")
+    res = _run(root, pdir, tmp_path / "out", "benchmark.subsets=[hiroom]", "benchmark.fusion=voxel_means")
     assert not res["incomplete"] and res["metrics"]["ransac_umeyama_sim3"]["hiroom"]["f1"] == 1.0
 
 
@@ -285,7 +312,8 @@ def test_scannetpp_fuses_at_768x1024_and_crops_to_the_gt_box(tmp_path):
     p["intrinsics"][:] = np.diag([400 / 32, 400 / 32, 1.0]) @ [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
     p["intrinsics"][:, :2, 2] = [16, 12]  # x 32 at 1024 x 768: fx = 400, cx = 512, cy = 384
     core.write_npz(pdir / "scannetpp/09c1414f1b.npz", p)
-    res = _run(root, pdir, tmp_path / "out", "benchmark.subsets=[scannetpp]", "benchmark.gt_samples=200000")
+    res = _run(root, pdir, tmp_path / "out", "benchmark.subsets=[scannetpp]", "benchmark.gt_samples=200000",
+               "benchmark.fusion=voxel_means")  # the crop's exact area ratio: the voxel-means path
     r = _rows(tmp_path / "out")["09c1414f1b"]["recon"]
     # view 0 is kept only inside the GT box + 0.1 m: precision = the share of that area within the
     # 0.05 m threshold of the rectangle (uncropped, its 44 m2 footprint would give ~0.03)

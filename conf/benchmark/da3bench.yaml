@@ -5,6 +5,7 @@ root: null              # required: DA3's workspace/benchmark_dataset after `hf 
 subsets: [hiroom, eth3d, dtu64, 7scenes, scannetpp]   # Table 2's DTU pose column is DA3's dtu64 (pose-only DTU, 64 views)
 composition: da3        # da3: re-base on camera 0, pairs E_i^-1 E_j (DA3 compute_pose, this table) | vggt: E_i E_j^-1 (VGGT CO3D)
 modes: [pose, recon_unposed]   # DA3 eval.modes; recon_unposed: predictions also need depth (n,H,W) + intrinsics (n,3,3); HiRoom, ETH3D, 7Scenes only (ScanNet++ / DTU Chamfer not done)
+fusion: tsdf            # recon_unposed: tsdf = DA3's Open3D TSDF (extra `recon`) | voxel_means: back-projection + voxel means (labelled DEVIATION; no Open3D)
 gt_samples: 1000000     # points sampled on a GT mesh (ETH3D, 7Scenes): DA3 *_SAMPLING_NUMBER
 max_frames: 100         # DA3 eval.max_frames: at most this many frames per scene, random.seed(42) sample, before inference (-1: all)
 long_side: 518          # predict half: frames resized like model.predict (long side 518, short side a multiple of 14)
@@ -13,7 +14,7 @@ paper:
   table: "Table 2 (DA3Bench, Pose), sm4rt-paper.tex tab:DepthAnythingV3recon"
   composition: da3
   rec_table: "Table 2 (DA3Bench, Rec.), sm4rt-paper.tex tab:DepthAnythingV3recon"
-  note: "Paper rows: AUC@3 / AUC@30 x 100 and Rec. F1 x 100 (DTU: Chamfer distance) as printed. Ours: reconstruction by back-projection + voxel means, not DA3's TSDF (labelled deviation); ScanNet++ and DTU reconstruction not implemented."
+  note: "Paper rows: AUC@3 / AUC@30 x 100 and Rec. F1 x 100 (DTU: Chamfer distance) as printed. Ours: reconstruction fused as `fusion` says (default DA3's Open3D TSDF); DTU reconstruction not implemented."
   rec_rows:   # Table 2 Rec. columns: F1 x100, DTU Chamfer as printed
     SM4RT: {hiroom: {f1: 89.89}, eth3d: {f1: 74.86}, dtu: {chamfer: 1.153}, 7scenes: {f1: 54.31}, scannetpp: {f1: 78.50}}
     4RC: {hiroom: {f1: 86.53}, eth3d: {f1: 71.97}, dtu: {chamfer: 1.380}, 7scenes: {f1: 54.14}, scannetpp: {f1: 73.90}}

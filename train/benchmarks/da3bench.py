@@ -20,9 +20,12 @@ Unposed reconstruction (Table 2, "Rec." columns; ``modes`` has ``recon_unposed``
 * Sim(3) from the predicted to the GT camera centres, :func:`da3_ransac_sim3` (RANSAC, seed 42);
   per view, one at a time: depth resized to the stored image's size (nearest), multiplied by the
   GT validity mask (:mod:`.da3bench_geometry`) and by the Sim(3) scale, intrinsics scaled by the
-  size ratios, depth beyond the TSDF ``depth_trunc`` dropped, back-projected through the aligned
-  camera and folded into a voxel-mean grid of the TSDF voxel size (DEVIATION: DA3 fuses with an
-  Open3D TSDF volume and samples 1M points from its mesh; labelled ``fusion`` in the protocol).
+  size ratios, then (``fusion=tsdf``, the default) integrated through the aligned camera into
+  DA3's Open3D ``ScalableTSDFVolume`` (per-dataset voxel_length / sdf_trunc / depth_trunc,
+  :mod:`.da3bench_geometry`) and 1M points sampled on its marching-cubes mesh
+  (:class:`TSDFFusion`; Open3D is the extra ``recon``: without it the run stops before any work,
+  saying so). ``fusion=voxel_means`` (no Open3D) back-projects into a voxel-mean grid of the TSDF
+  voxel size instead, labelled DEVIATION in the protocol's ``fusion`` and in results.md.
 * Scored by :func:`reconstruction_metrics` against the GT cloud with DA3's per-dataset threshold
   and down-sampling voxel; ``f1`` (= fscore) per scene, mean over scenes, under
   ``metrics["ransac_umeyama_sim3"]``. A scene whose reconstruction cannot be scored keeps its pose
@@ -43,8 +46,8 @@ import numpy as np
 
 from pipeline.geometry import invert_se3
 from train.metrics.pose import COMPOSITIONS, pose_auc
-from train.metrics.reconstruction import (DATASET_THRESHOLDS, VoxelMeans, apply_sim3_to_poses, backproject, da3_ransac_sim3,
-                                          reconstruction_metrics)
+from train.metrics.reconstruction import (DATASET_THRESHOLDS, FUSIONS, TSDFFusion, VoxelMeans, apply_sim3_to_poses,
+                                          backproject, da3_ransac_sim3, reconstruction_metrics, require_open3d)
 
 from . import da3bench_data as d3
 from . import da3bench_geometry as geo
@@ -54,16 +57,32 @@ METRICS = ("auc_3", "auc_30")
 MODES = ("pose", "recon_unposed")
 RECON_ALIGNMENT = "ransac_umeyama_sim3"  # the metrics key of the reconstruction scores
 RECON_METRICS = ("f1", "precision", "recall", "acc", "comp", "overall")
+FUSION_LABELS = {  # the protocol's ``fusion``
+    "tsdf": "tsdf: DA3 fuse3d (bench/utils.py create_tsdf_volume, fuse_depth_to_tsdf, sample_points_from_mesh) "
+            "with Open3D: per view depth resized nearest to the image size, x GT mask, x Sim(3) scale, integrated "
+            "into a ScalableTSDFVolume (voxel_length = down_sample_m, sdf_trunc = tsdf_sdf_trunc_m, depth_trunc = "
+            "depth_trunc_m, depth_scale 1) through the aligned camera, streamed view by view; marching-cubes mesh, "
+            "1,000,000 points by sample_points_uniformly (seeded 0; DA3 unseeded); colour NoColor (DA3 RGB8, "
+            "geometry identical)",
+    "voxel_means": "DEVIATION from DA3 (Open3D TSDF + marching cubes + 1M mesh samples): per view depth "
+                   "resized nearest to the image size, x GT mask, x Sim(3) scale, >= depth_trunc dropped, "
+                   "back-projected, voxel means at the TSDF voxel size, streamed view by view",
+}
 ROWS_PER_CHUNK = 512  # back-projection chunk (an ETH3D DSLR view has 24 M pixels)
 
 
-def fuse_unposed(subset: str, geometry, depth, intrinsics, pred_c2w, gt_c2w) -> tuple[np.ndarray, float]:
+def fuse_unposed(subset: str, geometry, depth, intrinsics, pred_c2w, gt_c2w,
+                 fusion: str = "tsdf") -> tuple[np.ndarray, float]:
     """DA3's unposed fusion, streamed: (fused points, Sim(3) scale). ``geometry`` yields
-    ((H, W) fused size, GT validity mask or None, intermediate nearest-resize size or None) per frame."""
+    ((H, W) fused size, GT validity mask or None, intermediate nearest-resize size or None) per frame.
+    ``fusion``: ``tsdf`` (DA3's Open3D TSDF, 1M mesh samples) or ``voxel_means`` (the deviation)."""
     sim = da3_ransac_sim3(gt_c2w, pred_c2w)
     aligned = apply_sim3_to_poses(sim, pred_c2w)
     _, voxel = DATASET_THRESHOLDS[subset]  # TSDF voxel_length = the evaluation voxel for these sets
-    acc = VoxelMeans(voxel)
+    if fusion == "tsdf":
+        tsdf = TSDFFusion(voxel, geo.SDF_TRUNC[subset], depth_trunc=geo.MAX_DEPTH[subset])
+    else:
+        acc = VoxelMeans(voxel)
     model_h, model_w = depth.shape[1:]
     for i, ((h, w), mask, via) in enumerate(geometry):
         d = np.asarray(depth[i], np.float32)
@@ -76,13 +95,16 @@ def fuse_unposed(subset: str, geometry, depth, intrinsics, pred_c2w, gt_c2w) -> 
         if mask is not None:
             d = d * mask
         d = d * sim.scale
-        d[(d <= 0) | (d > geo.MAX_DEPTH[subset])] = 0.0
         k = np.array(intrinsics[i], np.float64, copy=True)
         k[0] *= w / model_w
         k[1] *= h / model_h
+        if fusion == "tsdf":
+            tsdf.integrate(d, k, aligned[i])  # Open3D drops depth >= depth_trunc itself
+            continue
+        d[(d <= 0) | (d >= geo.MAX_DEPTH[subset])] = 0.0  # as Open3D's depth_trunc
         for r0 in range(0, h, ROWS_PER_CHUNK):
             acc.add(backproject(d, k, aligned[i], slice(r0, r0 + ROWS_PER_CHUNK)))
-    return acc.points(), float(sim.scale)
+    return (tsdf.points(geo.FUSED_SAMPLES) if fusion == "tsdf" else acc.points()), float(sim.scale)
 
 
 class DA3BenchPose(Benchmark):
@@ -96,6 +118,14 @@ class DA3BenchPose(Benchmark):
         self.modes = tuple(cfg.get("modes", ["pose"]))
         if not self.modes or any(m not in MODES for m in self.modes):
             raise SystemExit(f"da3bench: modes must be a non-empty subset of {MODES}, got {list(self.modes)}")
+        self.fusion = str(cfg.get("fusion", "tsdf"))
+        if self.fusion not in FUSIONS:
+            raise SystemExit(f"da3bench: fusion must be one of {FUSIONS}, got {self.fusion!r}")
+        if "recon_unposed" in self.modes and self.fusion == "tsdf":
+            try:  # before any work: a run must not end with every reconstruction failed
+                require_open3d()
+            except ImportError as exc:
+                raise SystemExit(f"da3bench: {exc}") from None
 
     def _recon(self, video: Video) -> bool:
         return "recon_unposed" in self.modes and video.subset in geo.RECON_SUBSETS
@@ -134,9 +164,8 @@ class DA3BenchPose(Benchmark):
                 "not_implemented": [s for s in self.cfg["subsets"] if s not in geo.RECON_SUBSETS] + ["dtu (Chamfer)"],
                 "alignment": "Sim(3) pred -> GT camera centres, Umeyama + RANSAC (10 iters, seed 42, median-NN "
                              "inlier threshold), DA3 utils/pose_align.py align_poses_umeyama(ransac=True)",
-                "fusion": "DEVIATION from DA3 (Open3D TSDF + marching cubes + 1M mesh samples): per view depth "
-                          "resized nearest to the image size, x GT mask, x Sim(3) scale, > depth_trunc dropped, "
-                          "back-projected, voxel means at the TSDF voxel size, streamed view by view",
+                "fusion": FUSION_LABELS[self.fusion],
+                "tsdf_sdf_trunc_m": {s: geo.SDF_TRUNC[s] for s in subs},
                 "thresholds_m": {s: DATASET_THRESHOLDS[s][0] for s in subs},
                 "down_sample_m": {s: DATASET_THRESHOLDS[s][1] for s in subs},
                 "depth_trunc_m": {s: geo.MAX_DEPTH[s] for s in subs},
@@ -207,7 +236,7 @@ class DA3BenchPose(Benchmark):
         except gt_errors as exc:
             raise BadInput(f"ground truth: {type(exc).__name__}: {exc}") from None
         points, scale = fuse_unposed(video.subset, frames(), arrays["depth"], arrays["intrinsics"],
-                                     self._pred_cam2world(arrays), invert_se3(ext))  # alignment errors: ValueError
+                                     self._pred_cam2world(arrays), invert_se3(ext), self.fusion)  # ValueError: Sim(3)
         thresh, voxel = DATASET_THRESHOLDS[video.subset]
         margin = geo.AABB_MARGIN.get(video.subset)
         if margin is not None:  # ScanNet++ eval3d: only the prediction inside the GT box (+ margin)
@@ -283,12 +312,16 @@ class DA3BenchPose(Benchmark):
             lines += [str(paper["note"]), ""]
         return "\n".join(lines)
 
+    def _fusion_md(self) -> str:
+        return ("DA3's Open3D TSDF + 1M mesh samples" if self.fusion == "tsdf" else
+                "back-projection + voxel means (DEVIATION: not DA3's TSDF)")
+
     def _recon_table(self, results: dict, paper: dict) -> list[str]:
         per = results["metrics"][RECON_ALIGNMENT]
         counts = results["videos"].get("reconstruction", {})
         cols = ["hiroom", "eth3d", "dtu", "7scenes", "scannetpp"]  # Table 2's order; DTU: Chamfer
         lines = [f"## {paper.get('rec_table', 'DA3Bench unposed reconstruction')}: F1 x100 (DTU: Chamfer), "
-                 f"alignment={RECON_ALIGNMENT}, fusion=back-projection + voxel means (not DA3's TSDF)", "",
+                 f"alignment={RECON_ALIGNMENT}, fusion={self._fusion_md()}", "",
                  "| Model | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
         ours = ["ours (this run)"]
         for s in cols:

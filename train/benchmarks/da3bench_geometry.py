@@ -41,6 +41,9 @@ from .ply import read_ply
 RECON_SUBSETS = ("hiroom", "eth3d", "7scenes", "scannetpp")
 # TSDF depth_trunc per dataset (DA3 constants *_MAX_DEPTH): fused depth beyond it is dropped
 MAX_DEPTH = {"hiroom": 10000.0, "eth3d": 100000.0, "7scenes": 1000000.0, "scannetpp": 5.0}
+# TSDF sdf_trunc per dataset (DA3 constants *_SDF_TRUNC); voxel_length = DATASET_THRESHOLDS' voxel
+SDF_TRUNC = {"hiroom": 0.04, "eth3d": 0.04 * 5, "7scenes": 0.04, "scannetpp": 0.15}
+FUSED_SAMPLES = 1_000_000  # *_SAMPLING_NUMBER: points sampled from the fused TSDF mesh
 SCANNETPP_HW = (768, 1024)  # SCANNETPP_INPUT_H / _W: the fusion resolution
 AABB_MARGIN = {"scannetpp": 0.1}  # eval3d: prediction cropped to the GT box grown by this (m)
 GT_SAMPLES = 1_000_000  # *_SAMPLING_NUMBER: points sampled from a GT mesh

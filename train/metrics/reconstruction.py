@@ -19,11 +19,19 @@ Fusion and alignment of an unposed prediction (DA3 ``datasets/{hiroom,eth3d,seve
 * :func:`da3_ransac_sim3`: DA3's ``align_poses_umeyama(gt, pred, ransac=True, random_state=42)``,
   a Sim(3) from the predicted to the GT camera centres (Umeyama with scale, as evo's
   ``PosePath3D.align(correct_scale=True)``), RANSAC-refined;
-* :func:`backproject` + :class:`VoxelMeans`: each view's depth back-projected through its camera
-  and folded into a voxel-mean grid one view at a time. DEVIATION: DA3 integrates the views into
-  an Open3D ``ScalableTSDFVolume``, extracts a marching-cubes mesh and samples 1M points from it;
-  Open3D is not a dependency here (and its mesh sampling is not seeded), so this is the
-  back-projection + voxel path, labelled as such in every result.
+* :class:`TSDFFusion` (the default, ``fusion=tsdf``): DA3's ``create_tsdf_volume`` /
+  ``fuse_depth_to_tsdf`` / ``sample_points_from_mesh`` (``bench/utils.py``) with Open3D itself:
+  a ``ScalableTSDFVolume(voxel_length, sdf_trunc)``, each view's float depth made an RGBD image
+  with ``depth_scale=1``, ``depth_trunc`` (Open3D zeroes depth >= it), integrated through
+  ``PinholeCameraIntrinsic(w, h, fx, fy, cx, cy)`` and the world-to-camera extrinsic, one view at
+  a time; ``extract_triangle_mesh`` (marching cubes), then ``sample_points_uniformly(1M)``; a mesh
+  without triangles gives DA3's fallback, 1M points uniform in [-1, 1]^3 (``default_rng(42)``).
+  Choices: colour type NoColor (DA3: RGB8; colour does not enter the geometry, so no image is
+  read), and Open3D's sampler seeded (``utility.random.seed(0)``; DA3 leaves it unseeded).
+  Open3D is an optional dependency (extra ``recon``), imported on first use (:func:`require_open3d`);
+* :func:`backproject` + :class:`VoxelMeans` (``fusion=voxel_means``, a labelled DEVIATION kept for
+  machines without Open3D): each view's depth back-projected through its camera and folded into a
+  voxel-mean grid one view at a time; no TSDF averaging, so every view's noise stays in the cloud.
 """
 
 from __future__ import annotations
@@ -31,7 +39,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipeline.geometry import Similarity, umeyama
+from pipeline.geometry import Similarity, invert_se3, umeyama
 
 from ._array import as_numpy
 
@@ -125,6 +133,55 @@ def da3_ransac_sim3(gt_c2w, pred_c2w, max_iters: int = 10, seed: int = 42) -> Si
 
 
 # --------------------------------------------------------------------------- fusion
+
+FUSIONS = ("tsdf", "voxel_means")  # tsdf: DA3's (Open3D); voxel_means: the labelled deviation
+OPEN3D_INSTALL = "pip install 'sm4rt-platform[recon]'"
+
+
+def require_open3d():
+    """Open3D, or an ImportError saying how to get it (a missing wheel, or a system library its
+    Linux wheel links: libGL, libEGL, libusb-1.0) and how to run without it."""
+    try:
+        import open3d
+    except (ImportError, OSError) as exc:
+        raise ImportError(f"fusion=tsdf (DA3's Open3D TSDF) needs Open3D: {OPEN3D_INSTALL} (Linux also needs "
+                          "apt-get install libgl1 libegl1 libusb-1.0-0), or pass benchmark.fusion=voxel_means "
+                          f"(a labelled deviation) [{type(exc).__name__}: {exc}]") from None
+    return open3d
+
+
+class TSDFFusion:
+    """DA3's TSDF fusion with Open3D (module docstring): :meth:`integrate` one view at a time, then
+    :meth:`points` samples the extracted mesh. Memory: the volume's touched blocks, not the views."""
+
+    def __init__(self, voxel_length: float, sdf_trunc: float, depth_trunc: float):
+        self.o3d = require_open3d()
+        integration = self.o3d.pipelines.integration
+        self.volume = integration.ScalableTSDFVolume(voxel_length=float(voxel_length), sdf_trunc=float(sdf_trunc),
+                                                     color_type=integration.TSDFVolumeColorType.NoColor)
+        self.depth_trunc = float(depth_trunc)
+
+    def integrate(self, depth, intrinsics, cam2world) -> None:
+        """One view: ``depth`` (H, W) metres (<= 0: none; must be finite), ``intrinsics`` at that size,
+        ``cam2world`` (4, 4)."""
+        o3d = self.o3d
+        d = np.ascontiguousarray(as_numpy(depth), np.float32)
+        h, w = d.shape
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.zeros((h, w), np.uint8)), o3d.geometry.Image(d), depth_scale=1.0,
+            depth_trunc=self.depth_trunc, convert_rgb_to_intensity=False)
+        k = as_numpy(intrinsics, np.float64)
+        camera = o3d.camera.PinholeCameraIntrinsic(w, h, k[0, 0], k[1, 1], k[0, 2], k[1, 2])
+        self.volume.integrate(rgbd, camera, invert_se3(as_numpy(cam2world, np.float64)))
+
+    def points(self, n: int, seed: int = 0) -> np.ndarray:
+        """``n`` points sampled area-uniformly on the marching-cubes mesh (DA3's fallback if it has none)."""
+        mesh = self.volume.extract_triangle_mesh()
+        if len(mesh.triangles) == 0:  # DA3: sample_points_uniformly raises, the except branch fills the cloud
+            return np.random.default_rng(seed=42).uniform(-1, 1, size=(n, 3))
+        self.o3d.utility.random.seed(seed)
+        return np.asarray(mesh.sample_points_uniformly(number_of_points=int(n)).points)
+
 
 
 def backproject(depth, intrinsics, cam2world, rows: slice = slice(None)) -> np.ndarray:
