@@ -6,6 +6,7 @@ ENV DEBIAN_FRONTEND=noninteractive PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
     VIRTUAL_ENV=/opt/venv PATH=/opt/venv/bin:$PATH
 RUN apt-get update && apt-get install -y --no-install-recommends \
         python3 python3-venv python3-dev build-essential git ca-certificates libgl1 libglib2.0-0 \
+        libegl1 libusb-1.0-0 \
     && rm -rf /var/lib/apt/lists/* \
     && python3 -m venv $VIRTUAL_ENV
 
@@ -17,7 +18,7 @@ RUN pip install --upgrade pip \
     && pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cu128 \
     && pip install -r requirements.lock
 COPY . .
-RUN pip install --no-deps -e . && python -c "import pipeline, model, train"
+RUN pip install --no-deps -e . && python -c "import pipeline, model, train, open3d"  # open3d: the TSDF of da3bench
 
 # Ray needs a large /dev/shm: run with --shm-size=16g (docker) or an emptyDir medium Memory (k8s).
 CMD ["python", "-m", "pipeline.preprocess", "--help"]
