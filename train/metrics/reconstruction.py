@@ -57,11 +57,24 @@ def voxel_down_sample(points, voxel: float) -> np.ndarray:
     if p.size == 0 or voxel is None or voxel <= 0:
         return p
     origin = p.min(axis=0) - 0.5 * voxel
-    idx = np.floor((p - origin) / voxel).astype(np.int64)
-    _, inv, counts = np.unique(idx, axis=0, return_inverse=True, return_counts=True)
-    sums = np.zeros((counts.size, 3))
-    np.add.at(sums, inv.reshape(-1), p)
-    return sums / counts[:, None]
+    _, inv = unique_voxels(np.floor((p - origin) / voxel).astype(np.int64))
+    m = int(inv.max()) + 1
+    counts = np.bincount(inv, minlength=m)
+    return np.stack([np.bincount(inv, weights=p[:, i], minlength=m) for i in range(3)], axis=1) / counts[:, None]
+
+
+def unique_voxels(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(the distinct rows of (n, 3) int64 voxel indices in lexicographic order, each row's index
+    into them), as ``np.unique(axis=0)`` but one int64 per row (a fast 1-D sort; a 1M-point cloud
+    in well under a second) when every index fits in 21 bits."""
+    off, mask = 1 << 20, (1 << 21) - 1
+    if np.abs(keys).max(initial=0) < off:  # + off keeps the order: lexicographic = packed
+        packed = ((keys[:, 0] + off) << 42) | ((keys[:, 1] + off) << 21) | (keys[:, 2] + off)
+        uniq, inv = np.unique(packed, return_inverse=True)
+        rows = np.stack([(uniq >> 42) & mask, (uniq >> 21) & mask, uniq & mask], axis=1) - off
+    else:  # a cloud over a million voxels wide
+        rows, inv = np.unique(keys, axis=0, return_inverse=True)
+    return rows, inv.reshape(-1)
 
 
 def reconstruction_metrics(pred_points, gt_points, threshold: float = 0.05, down_sample: float | None = None) -> dict:
@@ -230,17 +243,8 @@ class VoxelMeans:
         keys = np.concatenate([self._keys, np.floor(p / self.voxel).astype(np.int64)])
         sums = np.concatenate([self._sums, p])
         counts = np.concatenate([self._counts, np.ones(len(p), np.int64)])
-        off, mask = 1 << 20, (1 << 21) - 1
-        if np.abs(keys).max(initial=0) < off:  # one int64 per voxel: a fast 1-D sort
-            packed = ((keys[:, 0] + off) << 42) | ((keys[:, 1] + off) << 21) | (keys[:, 2] + off)
-            uniq, inv = np.unique(packed, return_inverse=True)
-            self._keys = np.stack([(uniq >> 42) & mask, (uniq >> 21) & mask, uniq & mask], axis=1) - off
-        else:  # a cloud over a million voxels wide: compare the three indices as bytes
-            packed = np.ascontiguousarray(keys).view(np.dtype((np.void, 24))).ravel()
-            uniq, inv = np.unique(packed, return_inverse=True)
-            self._keys = np.frombuffer(uniq.tobytes(), np.int64).reshape(-1, 3)
-        inv = inv.reshape(-1)
-        m = len(uniq)
+        self._keys, inv = unique_voxels(keys)
+        m = len(self._keys)
         self._sums = np.stack([np.bincount(inv, weights=sums[:, i], minlength=m) for i in range(3)], axis=1)
         self._counts = np.bincount(inv, weights=counts, minlength=m).astype(np.int64)
 
