@@ -21,6 +21,7 @@ VOXEL, TRUNC = 4.0 / 512.0, 0.04  # DA3's HiRoom / 7Scenes TSDF
 @pytest.fixture
 def open3d_or_skip():
     needs_open3d()
+    return require_open3d()
 
 
 def _look_at(eye, target):
@@ -105,3 +106,26 @@ def test_without_open3d_tsdf_stops_before_work_and_voxel_means_still_runs(tmp_pa
     assert not res["incomplete"] and res["metrics"]["ransac_umeyama_sim3"]["hiroom"]["f1"] == 1.0
     assert res["protocol"]["reconstruction"]["fusion"].startswith("DEVIATION")
     assert "fusion=back-projection + voxel means (DEVIATION" in (tmp_path / "out2/results.md").read_text()
+
+
+def test_colour_type_nocolor_gives_da3s_rgb8_geometry_bit_for_bit(open3d_or_skip):
+    """DA3 integrates RGB8 colour; TSDFFusion skips the images (NoColor): the same mesh and samples."""
+    o3d, integration = open3d_or_skip, open3d_or_skip.pipelines.integration
+    rgb8 = integration.ScalableTSDFVolume(voxel_length=VOXEL, sdf_trunc=TRUNC,
+                                          color_type=integration.TSDFVolumeColorType.RGB8)
+    ours = TSDFFusion(VOXEL, TRUNC, depth_trunc=10.0)
+    rng = np.random.default_rng(0)
+    for c2w in _ring(n=3):
+        d = _box_depth(c2w).astype(np.float32)
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(  # DA3 fuse_depth_to_tsdf
+            o3d.geometry.Image(rng.integers(0, 256, (H, W, 3), dtype=np.uint8)), o3d.geometry.Image(d),
+            depth_trunc=10.0, convert_rgb_to_intensity=False, depth_scale=1.0)
+        rgb8.integrate(rgbd, o3d.camera.PinholeCameraIntrinsic(W, H, K[0, 0], K[1, 1], K[0, 2], K[1, 2]),
+                       np.linalg.inv(c2w))
+        ours.integrate(d, K, c2w)
+    a, b = rgb8.extract_triangle_mesh(), ours.volume.extract_triangle_mesh()
+    assert len(a.triangles) > 1000
+    np.testing.assert_array_equal(np.asarray(a.vertices), np.asarray(b.vertices))
+    np.testing.assert_array_equal(np.asarray(a.triangles), np.asarray(b.triangles))
+    o3d.utility.random.seed(0)
+    np.testing.assert_array_equal(np.asarray(a.sample_points_uniformly(number_of_points=5000).points), ours.points(5000))
