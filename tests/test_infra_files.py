@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from packaging.requirements import Requirement
 
 ROOT = Path(__file__).resolve().parent.parent
 INFRA = ROOT / "infra"
@@ -102,9 +103,10 @@ def test_one_lock_pins_every_declared_dependency():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     pins = _lock()
     declared = project["dependencies"] + [d for extra in project["optional-dependencies"].values() for d in extra]
-    for dep in declared:
-        name = _canonical(re.split(r"[<>=\[ ;]", dep, maxsplit=1)[0])
-        assert name in pins, f"requirements.lock does not pin {name} (run make lock)"
+    for dep in map(Requirement, declared):
+        if dep.marker is not None and not dep.marker.evaluate():
+            continue  # another platform's wheel (the lock is made on the Linux x86_64 machines CI uses)
+        assert _canonical(dep.name) in pins, f"requirements.lock does not pin {dep.name} (run make lock)"
     assert pins["torch"] == "2.13.0"
     assert not [n for n in pins if n.startswith("nvidia-") or n == "triton"]
     assert _canonical(project["name"]) not in pins
