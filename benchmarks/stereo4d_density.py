@@ -70,7 +70,9 @@ def clip_counts(shards: Path, clips: int, seed: int) -> np.ndarray:
 
     loader = build_loader(shards={"stereo4d": str(shards)}, weights={"stereo4d": 1.0}, clip_frames=(12, 24),
                           stride_max=2, crop_sizes=[tuple(c) for c in CROPS], zoom=(1.0, 1.25),
-                          jitter={"enabled": False}, max_tracks=None, batch_size=1, num_workers=0, seed=seed,
+                          # zero ranges, not None: the identity draws keep the random stream of the recorded results
+                          jitter={"enabled": False, "prob": 1.0, "brightness": 0.0, "contrast": 0.0, "saturation": 0.0,
+                                  "hue": 0.0}, max_tracks=None, batch_size=1, num_workers=0, seed=seed,
                           batches_per_epoch=clips, shuffle_buffer=8, clips_per_window=1, worker_mode="process")
     loader.set_position(0, 0)
     counts, errors = [], 0

@@ -60,7 +60,7 @@ def run_stage(name: str, args, root: Path, scene_heads: bool) -> dict:
     total = args.warmup + args.steps
     loader = build_loader(shards=root / "kubric" / "train", clip_frames=(args.frames, args.frames), crop_sizes=[tuple(args.size)],
                           batch_size=1, num_workers=args.workers, seed=0, batches_per_epoch=total, stride_max=1,
-                          zoom=(1.0, 1.0), jitter={}, max_tracks=1024, shuffle_buffer=8, clips_per_window=1,
+                          zoom=(1.0, 1.0), jitter=None, max_tracks=1024, shuffle_buffer=8, clips_per_window=1,
                           worker_mode="process")
     loader.set_position(0, 0)
     it = iter(loader)

@@ -140,7 +140,7 @@ def held_out_epe(model_cfg: dict, run_dir: Path, root: Path, clips: int, size: i
     state = load_latest(run_dir / "checkpoints")
     if state is not None:
         model.load_state_dict(state["model"])
-    return validation_metrics(model, val_batches(root / "kubric" / "validation", clips, 8, size, size), "cpu")
+    return validation_metrics(model, val_batches(root / "kubric" / "validation", clips, 8, size, size, 1024), "cpu")
 
 
 def diagnose(model_cfg: dict, run_dir: Path, root: Path, clips: int, size: int) -> dict:
@@ -164,7 +164,7 @@ def diagnose(model_cfg: dict, run_dir: Path, root: Path, clips: int, size: int) 
     err, moving_w = [[] for _ in edges[1:]], [[] for _ in edges[1:]]
     fg_model, fg_onehot, per_clip = [], [], []
     with torch.no_grad():
-        for batch in val_batches(root / "kubric" / "validation", clips, 8, size, size):
+        for batch in val_batches(root / "kubric" / "validation", clips, 8, size, size, 1024):
             tg = targets.prepare(batch, "cpu", jitter=False)
             out = model(tg["images"], points0=tg["points0"])
             epe = (out["tracks"][0, 1:] - tg["tracks"][0, 1:]).norm(dim=-1).mean(0).numpy()

@@ -115,7 +115,7 @@ def time_ours(shards: Path, clips: int, workers: int, clips_per_window: int = 1,
     loader = build_loader(shards=shards / "kubric" / "train", clip_frames=(24, 24), crop_sizes=[(294, 518)],
                           batch_size=1, num_workers=workers, seed=0, batches_per_epoch=clips + max(workers, 1) * 2,
                           shuffle_buffer=2, stride_max=1, clips_per_window=clips_per_window,
-                          worker_mode=worker_mode, zoom=(1.0, 1.0), jitter={}, max_tracks=1024)
+                          worker_mode=worker_mode, zoom=(1.0, 1.0), jitter=None, max_tracks=1024)
     loader.set_position(0, 0)
     it = iter(loader)
     for _ in range(max(workers, 1) * 2):  # worker start-up and first shard opens are not throughput
@@ -137,7 +137,7 @@ def time_restart(shards: Path, start: int) -> dict:
     for decode in (True, False):
         loader = build_loader(shards=shards / "kubric" / "train", clip_frames=(24, 24), crop_sizes=[(294, 518)],
                               batch_size=1, num_workers=0, seed=0, batches_per_epoch=start + 1, shuffle_buffer=2,
-                              stride_max=1, zoom=(1.0, 1.0), jitter={}, max_tracks=1024, clips_per_window=1,
+                              stride_max=1, zoom=(1.0, 1.0), jitter=None, max_tracks=1024, clips_per_window=1,
                               worker_mode="process")
         loader.set_position(0, start, decode_replay=decode)
         t0 = time.perf_counter()
@@ -161,7 +161,7 @@ def profile_clip(shards: Path) -> dict:
     """Per-step cost (ms) of one 24-frame 294x518 clip from a 518x518 window, one thread."""
     from pipeline import geometry
     from pipeline import shards as shard_io
-    from train.clips import ClipSpec, collate, make_clip_from_raw
+    from train.clips import ClipConfig, ClipSpec, collate, make_clip_from_raw
     from train.data import _BatchMemory
 
     t0 = time.perf_counter()
@@ -171,7 +171,7 @@ def profile_clip(shards: Path) -> dict:
     frames = range(int(shard_io.decode_meta(raw)["num_frames"]))
     jpegs = [raw[f"rgb.{t:03d}.jpg"] for t in frames]
     pngs = [raw[f"depth.{t:03d}.png"] for t in frames]
-    spec, cfg = ClipSpec(24, 294, 518), {"stride_max": 1}
+    spec, cfg = ClipSpec(24, 294, 518), ClipConfig.centre_crop(None)
     jpeg_ms = _best_ms(lambda: [shard_io.decode_rgb(j) for j in jpegs]) / len(jpegs)
     bgr_ms = _best_ms(lambda: [cv2.imdecode(np.frombuffer(j, np.uint8), cv2.IMREAD_UNCHANGED) for j in jpegs]) / len(jpegs)
     png_ms = _best_ms(lambda: [shard_io.decode_depth_codes(p) for p in pngs]) / len(pngs)

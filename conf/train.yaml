@@ -28,6 +28,7 @@ validation:
   num_clips: 16
   frames: 24
   size: [294, 518]
+  max_tracks: 1024     # sparse tracks kept per validation clip (the metrics use the dense clips)
 
 hydra:
   run:

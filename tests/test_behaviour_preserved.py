@@ -159,22 +159,25 @@ def shard_digests(name: str, tmp: Path) -> dict[str, str]:
 # --------------------------------------------------------------------------- training clips
 
 
-CLIP_CFG = {"stride_max": 2, "zoom": (1.0, 1.4), "max_tracks": 64,
-            "jitter": {"brightness": 0.2, "contrast": 0.2, "saturation": 0.2, "hue": 0.05}}
+def clip_config():
+    from train.clips import ClipConfig, ColourJitter
+
+    return ClipConfig(stride_max=2, zoom=(1.0, 1.4), max_tracks=64,
+                      jitter=ColourJitter(enabled=True, prob=1.0, brightness=0.2, contrast=0.2, saturation=0.2, hue=0.05))
 
 
 def clip_digests(name: str, tmp: Path) -> dict[str, str]:
     """Clips (both loader paths, augmented and centred) cut from the case's samples."""
     from train.clips import ClipSpec, make_clip, make_clip_from_raw
 
-    out = {}
+    out, cfg = {}, clip_config()
     for key, members in convert_all(CASES[name](tmp)).items():
         raw = {"__key__": key, **members}
         decoded = shards.decode_sample(raw)
         for augment in (True, False):
             spec = ClipSpec(frames=3, height=56, width=70)
-            for path, make in (("decoded", lambda rng: make_clip(decoded, spec, rng, CLIP_CFG, augment)),
-                               ("raw", lambda rng: make_clip_from_raw(raw, spec, rng, CLIP_CFG, augment))):
+            for path, make in (("decoded", lambda rng: make_clip(decoded, spec, rng, cfg, augment)),
+                               ("raw", lambda rng: make_clip_from_raw(raw, spec, rng, cfg, augment))):
                 clip = make(np.random.default_rng(7))
                 blob = {k: (np.ascontiguousarray(v).tobytes() + str(np.asarray(v).dtype).encode()
                             + str(np.shape(v)).encode()) for k, v in clip.items()}

@@ -155,11 +155,14 @@ def test_every_yaml_node_sets_exactly_the_fields_of_its_typed_config():
 
 def test_no_get_with_a_default_for_a_typed_setting_in_the_trainer_modules():
     """`node.get("<setting>", default)` beside a typed config is a second default: none in the
-    modules that read the typed configs (train/clips.py's clip-dict reads are outside them)."""
-    settings = set().union(*(_names(c) for c in _typed_configs()))
+    modules that read the typed configs, the clip settings (train.clips) included."""
+    from train.clips import ClipConfig, ColourJitter
+
+    settings = set().union(*(_names(c) for c in _typed_configs() + [ClipConfig, ColourJitter]))
     root = Path(__file__).resolve().parent.parent / "train"
     found = []
-    for name in ("config", "objective", "data", "trainer", "run", "state", "checkpointing", "start", "optim"):
+    for name in ("config", "objective", "data", "trainer", "run", "state", "checkpointing", "start", "optim",
+                 "clips", "validate"):
         tree = ast.parse((root / f"{name}.py").read_text())
         for node in ast.walk(tree):
             if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "get"

@@ -1,5 +1,6 @@
 """The loader: batch contract, clip geometry (re-anchoring, scale, crops), determinism and
 restart positions, corrupt shards."""
+import dataclasses
 import shutil
 
 import numpy as np
@@ -8,11 +9,12 @@ import torch
 
 from pipeline import geometry
 from train import data, targets
+from train.clips import ClipConfig, ColourJitter
 
 from .test_train_support import sample_shards
 
 KW = dict(clip_frames=(4, 6), stride_max=2, crop_sizes=[(56, 56), (42, 70)], zoom=(1.0, 1.3),
-          jitter={"prob": 1.0, "brightness": 0.5, "contrast": 0.5, "saturation": 0.5, "hue": 0.1})
+          jitter={"enabled": True, "prob": 1.0, "brightness": 0.5, "contrast": 0.5, "saturation": 0.5, "hue": 0.1})
 # The rest of the settings a run takes from conf/data/*.yaml (LoaderConfig has no defaults for them).
 STREAM = dict(max_tracks=1024, batch_size=1, num_workers=0, shuffle_buffer=8, clips_per_window=1, worker_mode="process")
 
@@ -184,7 +186,8 @@ def test_every_shard_file_is_closed_including_mid_shard_and_corrupt_ones(root, t
     assert [str(w.message) for w in caught if issubclass(w.category, ResourceWarning)] == []
 
 
-CLIP_CFG = {"stride_max": 2, "zoom": (1.0, 1.2), "max_tracks": 64, "jitter": {"prob": 1.0, "brightness": 0.3}}
+JITTER = ColourJitter(enabled=True, prob=1.0, brightness=0.3, contrast=0.0, saturation=0.0, hue=0.0)
+CLIP_CFG = ClipConfig(stride_max=2, zoom=(1.0, 1.2), max_tracks=64, jitter=JITTER)
 
 
 def _sparse_track_sample(frames: int, seed: int):
@@ -264,7 +267,7 @@ def test_fast_clip_path_is_bit_identical_to_the_old_decode_and_clip():
         raw = shard_io.encode_sample(sample)
         old = _reference_decode(raw)
         for spec, zoom in cases:
-            cfg = {"stride_max": 2, "max_tracks": 64, "jitter": {"prob": 1.0, "brightness": 0.3}, **zoom}
+            cfg = dataclasses.replace(CLIP_CFG, **zoom)
             for seed in range(4):
                 for augment in (True, False):
                     want = make_clip(old, spec, np.random.default_rng(seed), cfg, augment)
@@ -304,11 +307,11 @@ def test_collate_into_shared_memory_is_the_plain_collate():
 
     raw = shard_io.encode_sample(make_sample(s=4, h=56, w=84))
     spec = ClipSpec(3, 42, 56)
-    clips = [make_clip_from_raw(raw, spec, np.random.default_rng(i), {}) for i in range(2)]
+    clips = [make_clip_from_raw(raw, spec, np.random.default_rng(i), ClipConfig.centre_crop(1024)) for i in range(2)]
     plain = collate(clips, 3, 42, 56, 16)
     memory = _BatchMemory(shared=True)
     images = memory("images", (2, 3, 42, 56, 3), np.uint8)
-    slotted = [make_clip_from_raw(raw, spec, np.random.default_rng(i), {}, out={"images": images[i]}) for i in range(2)]
+    slotted = [make_clip_from_raw(raw, spec, np.random.default_rng(i), ClipConfig.centre_crop(1024), out={"images": images[i]}) for i in range(2)]
     shared = memory.tensors_for(collate(slotted, 3, 42, 56, 16, empty=memory))
     assert plain.keys() == shared.keys()
     for k in plain:
@@ -454,7 +457,7 @@ def test_uncapped_tracks_pad_to_the_batch_and_count_each_clip():
         from pipeline import shards as shard_io
 
         raw = shard_io.decode_sample(shard_io.encode_sample(sample))
-        clips.append(make_clip(raw, spec, np.random.default_rng(seed), dict(CLIP_CFG, max_tracks=None), augment=False))
+        clips.append(make_clip(raw, spec, np.random.default_rng(seed), dataclasses.replace(CLIP_CFG, max_tracks=None), augment=False))
     n0 = clips[0]["track_count"]
     assert 0 < n0 <= 40 and clips[0]["track_uv"].shape == (n0, 2) and clips[1]["track_count"] == 0
     batch = collate(clips, 4, 42, 56, None)
@@ -462,6 +465,19 @@ def test_uncapped_tracks_pad_to_the_batch_and_count_each_clip():
     assert batch["track_count"].tolist() == [n0, 0]
     np.testing.assert_array_equal(batch["track_uv"][0], clips[0]["track_uv"])
     assert not batch["track_valid"][1].any()
-    capped = collate([make_clip(raw, spec, np.random.default_rng(0), dict(CLIP_CFG, max_tracks=8), augment=False)],
+    capped = collate([make_clip(raw, spec, np.random.default_rng(0), dataclasses.replace(CLIP_CFG, max_tracks=8), augment=False)],
                      4, 42, 56, 8)
     assert capped["track_uv"].shape == (1, 8, 2)
+
+
+def test_a_bad_jitter_key_stops_the_loader_config_by_name():
+    """The clip settings are checked when the loader is configured, not in a worker (where a
+    ValueError would be counted as a data error)."""
+    bad = dict(KW, jitter={**KW["jitter"], "brightnes": 0.5})
+    with pytest.raises(ValueError, match=r"data.jitter: unknown key\(s\) brightnes \(valid: enabled, prob"):
+        data.LoaderConfig(shards={}, weights={}, **bad, **STREAM)
+    missing = dict(KW, jitter={k: v for k, v in KW["jitter"].items() if k != "hue"})
+    with pytest.raises(ValueError, match=r"data.jitter: missing key\(s\) hue"):
+        data.LoaderConfig(shards={}, weights={}, **missing, **STREAM)
+    cfg = data.LoaderConfig(shards={}, weights={}, **dict(KW, jitter=None), **STREAM).clip_config
+    assert cfg.jitter is None and cfg.zoom == (1.0, 1.3) and cfg.max_tracks == 1024

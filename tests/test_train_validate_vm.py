@@ -24,7 +24,7 @@ def _shards(root):
 
 def test_validation_reports_finite_vm(root):
     torch.manual_seed(0)
-    res = validation_metrics(build_model("tiny"), val_batches(_shards(root), 2, 6, 56, 56), "cpu")
+    res = validation_metrics(build_model("tiny"), val_batches(_shards(root), 2, 6, 56, 56, 1024), "cpu")
     assert res["clips"] == 2
     for key in ("vm", "vm_edge_filtered", "vm_bg"):
         assert math.isfinite(res[key]) and res[key] >= 0, key
@@ -61,7 +61,7 @@ def _stretched_tracks(tg, stretch):
 
 
 def test_vm_of_rigid_and_stretched_predictions(root):
-    batches = list(val_batches(_shards(root), 2, 6, 56, 56))
+    batches = list(val_batches(_shards(root), 2, 6, 56, 56, 1024))
     stubs = {}
     for l in (1.0, 1.2):
         per_clip = []

@@ -20,7 +20,7 @@ def root(tmp_path_factory):
 def test_gt_tracks_project_back_to_their_frame0_pixels(root):
     """The targets' conventions: GT tracks of grid pixels, projected with the GT camera of frame 0,
     land on those pixels."""
-    batch = next(val_batches([str(Path(root) / "kubric" / "validation")], 1, 6, 56, 56))
+    batch = next(val_batches([str(Path(root) / "kubric" / "validation")], 1, 6, 56, 56, 1024))
     tg = targets.prepare(batch, "cpu", jitter=False)
     rows, cols = grid_pixels(tg["valid"][0, 0].numpy(), 64)
     assert 40 <= rows.size <= 64

@@ -28,6 +28,36 @@ class ClipSpec:
     width: int
 
 
+@dataclass(frozen=True)
+class ColourJitter:
+    """The `data.jitter:` node (conf/data/*.yaml, the one place of its values): with probability
+    `prob` a clip draws brightness / contrast / saturation factors in 1 +- the given range and a hue
+    shift in +- `hue`; `enabled` says whether the trainer applies the draws (train/targets.py)."""
+
+    enabled: bool
+    prob: float
+    brightness: float
+    contrast: float
+    saturation: float
+    hue: float
+
+
+@dataclass(frozen=True)
+class ClipConfig:
+    """How a window becomes a clip. The loader's values come from the `data:` node
+    (`LoaderConfig.clip_config`); no defaults here, so a caller says what it wants."""
+
+    stride_max: int  # frame stride drawn from 1..min(stride_max, what fits)
+    zoom: tuple[float, float]  # cover-resize factor range before the crop
+    jitter: ColourJitter | None  # None: no colour jitter is drawn
+    max_tracks: int | None  # sparse tracks kept per clip; None: every surviving track
+
+    @classmethod
+    def centre_crop(cls, max_tracks: int | None) -> "ClipConfig":
+        """Fixed clips (validation): stride 1, no zoom, no jitter."""
+        return cls(stride_max=1, zoom=(1.0, 1.0), jitter=None, max_tracks=max_tracks)
+
+
 class ClipError(ValueError):
     """A window cannot give the requested clip (too short, no valid depth)."""
 
@@ -59,20 +89,20 @@ def crop_map(src_hw, dst_hw, zoom: tuple[float, float], rng: np.random.Generator
     return (rh, rw), (y0, x0), geometry.PixelMap(base.sx, base.sy, base.ox - x0, base.oy - y0)
 
 
-def jitter_params(cfg: dict, rng: np.random.Generator, augment: bool) -> np.ndarray:
+def jitter_params(jitter: ColourJitter | None, rng: np.random.Generator, augment: bool) -> np.ndarray:
     """One colour-jitter draw per clip [brightness, contrast, saturation, hue] (identity = 1,1,1,0);
     applied to every frame on the training device (train/targets.py)."""
-    if not augment or rng.random() >= cfg.get("prob", 1.0):
+    if jitter is None or not augment or rng.random() >= jitter.prob:
         return np.array([1.0, 1.0, 1.0, 0.0], np.float32)
-    b, c, s, h = (cfg.get(k, 0.0) for k in ("brightness", "contrast", "saturation", "hue"))
+    b, c, s, h = jitter.brightness, jitter.contrast, jitter.saturation, jitter.hue
     return np.array([rng.uniform(1 - b, 1 + b), rng.uniform(1 - c, 1 + c),
                      rng.uniform(1 - s, 1 + s), rng.uniform(-h, h)], np.float32)
 
 
-def _clip_frames(meta: dict, num_frames: int, spec: ClipSpec, rng: np.random.Generator, cfg: dict,
+def _clip_frames(meta: dict, num_frames: int, spec: ClipSpec, rng: np.random.Generator, cfg: ClipConfig,
                  augment: bool) -> np.ndarray:
     # The instance map exists for window frame 0 only, so dense-rigid clips start there.
-    return choose_frames(num_frames, spec.frames, int(cfg.get("stride_max", 1)), rng,
+    return choose_frames(num_frames, spec.frames, cfg.stride_max, rng,
                          fixed_start=(meta["motion"] == "dense_rigid" or not augment))
 
 
@@ -122,7 +152,7 @@ class Window:
         return self._decode("depth", t)
 
 
-def make_clip_from_raw(raw: dict | Window, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True,
+def make_clip_from_raw(raw: dict | Window, spec: ClipSpec, rng: np.random.Generator, cfg: ClipConfig, augment: bool = True,
                        out: dict | None = None) -> dict:
     """Undecoded window (its members, or a `Window` to cut several clips from) -> clip: the same
     clip as `make_clip` on the fully decoded window (the same random draws in the same order, the
@@ -142,7 +172,7 @@ def make_clip_from_raw(raw: dict | Window, spec: ClipSpec, rng: np.random.Genera
     meta = sample["meta"]
     frames = _clip_frames(meta, int(meta["num_frames"]), spec, rng, cfg, augment)
     h, w = int(meta["height"]), int(meta["width"])
-    (rh, rw), (y0, x0), pm = crop_map((h, w), (spec.height, spec.width), tuple(cfg.get("zoom", (1.0, 1.0))),
+    (rh, rw), (y0, x0), pm = crop_map((h, w), (spec.height, spec.width), cfg.zoom,
                                       rng, centre=not augment)
     n = len(frames)
     out = out or {}
@@ -174,13 +204,13 @@ def _as_slice(index: np.ndarray):
     return index
 
 
-def make_clip(sample: dict, spec: ClipSpec, rng: np.random.Generator, cfg: dict, augment: bool = True) -> dict:
+def make_clip(sample: dict, spec: ClipSpec, rng: np.random.Generator, cfg: ClipConfig, augment: bool = True) -> dict:
     """Decoded window (pipeline.shards.decode_sample) -> fixed-shape numpy clip (validation, and the
     reference `make_clip_from_raw` is tested against)."""
     idx = _clip_frames(sample["meta"], sample["rgb"].shape[0], spec, rng, cfg, augment)
     at_window_start = int(idx[0]) == 0
     h, w = sample["rgb"].shape[1:3]
-    (rh, rw), (y0, x0), pm = crop_map((h, w), (spec.height, spec.width), tuple(cfg.get("zoom", (1.0, 1.0))),
+    (rh, rw), (y0, x0), pm = crop_map((h, w), (spec.height, spec.width), cfg.zoom,
                                       rng, centre=not augment)
     rgb = sample["rgb"][idx]
     if (rh, rw) != (h, w):
@@ -220,13 +250,12 @@ def _finish_clip(sample, idx, at_window_start, pm, rgb, depth, depth_out, spec, 
     out = {"images": rgb, "depth": depth, "intrinsics": intrinsics.astype(np.float32),
            "cam2world": world.cam2world.astype(np.float32), "motion": MOTION_IDS[motion],
            "scale": float(meta.get("scale_factor", 1.0)) * scale,
-           "jitter": jitter_params(cfg.get("jitter", {}), rng, augment)}
+           "jitter": jitter_params(cfg.jitter, rng, augment)}
     if rigid:
         out["instance_map"] = geometry.resize_nearest(sample["instance_map"], pm, (spec.height, spec.width))
         out["instance_se3"] = world.instance_se3.astype(np.float32)
     if motion == "sparse_tracks":
-        cap = cfg.get("max_tracks", 1024)
-        out.update(_tracks(sample, idx, at_window_start, pm, anchor, scale, spec, rng, None if cap is None else int(cap)))
+        out.update(_tracks(sample, idx, at_window_start, pm, anchor, scale, spec, rng, cfg.max_tracks))
     return out
 
 

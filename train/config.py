@@ -172,6 +172,7 @@ class ValidationConfig:
     num_clips: int
     frames: int
     size: tuple
+    max_tracks: int | None
 
     @classmethod
     def from_node(cls, node) -> "ValidationConfig":

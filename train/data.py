@@ -34,7 +34,8 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from pipeline import shards as shard_io
 
-from .clips import ClipError, ClipSpec, Window, collate, make_clip_from_raw
+from .clips import ClipConfig, ClipError, ClipSpec, ColourJitter, Window, collate, make_clip_from_raw
+from .config import typed
 
 PATCH = 14
 
@@ -52,7 +53,7 @@ class LoaderConfig:
     stride_max: int
     crop_sizes: list
     zoom: tuple[float, float]
-    jitter: dict
+    jitter: dict | None  # the `data.jitter:` node (train.clips.ColourJitter's fields); None: no jitter drawn
     max_tracks: int | None  # sparse tracks per clip; None: every surviving track (padded per batch)
     batch_size: int
     num_workers: int
@@ -68,10 +69,12 @@ class LoaderConfig:
     def __post_init__(self):  # YAML lists -> the tuples the clip code takes, converted once here
         self.clip_frames, self.zoom = tuple(self.clip_frames), tuple(self.zoom)
         self.crop_sizes = [tuple(hw) for hw in self.crop_sizes]
-        self.jitter, self.clips_per_window = dict(self.jitter), int(self.clips_per_window)
-
-    def clip_cfg(self) -> dict:
-        return {"stride_max": self.stride_max, "zoom": self.zoom, "jitter": self.jitter, "max_tracks": self.max_tracks}
+        self.jitter = None if self.jitter is None else dict(self.jitter)
+        self.clips_per_window = int(self.clips_per_window)
+        # checked here, before any worker starts: a bad jitter key names itself
+        self.clip_config = ClipConfig(
+            stride_max=int(self.stride_max), zoom=self.zoom, max_tracks=self.max_tracks,
+            jitter=None if self.jitter is None else typed(ColourJitter, self.jitter, "data.jitter"))
 
 
 @dataclass
@@ -301,7 +304,7 @@ class ClipStream(IterableDataset):
             d, window = next(mixed)
             slot = {"images": images[len(clips)], "depth": depth[len(clips)]}
             try:
-                clips.append(make_clip_from_raw(window, spec, rng, c.clip_cfg(), c.augment, out=slot))
+                clips.append(make_clip_from_raw(window, spec, rng, c.clip_config, c.augment, out=slot))
                 dataset_ids.append(d)
                 failures.ok()
             except (shard_io.SchemaError, ClipError, ValueError, KeyError, OSError) as exn:

@@ -344,7 +344,7 @@ class Trainer:
             shards = [str(Path(self.data.root) / name / v.split) for name in st.cfg.datasets]
             shards = [s for s in shards if Path(s).exists()]
             if shards:
-                batches = val_batches(shards, int(v.num_clips), int(v.frames), *v.size)
+                batches = val_batches(shards, int(v.num_clips), int(v.frames), *v.size, v.max_tracks)
                 metrics = validation_metrics(model, batches, self.dist.device)
                 self.log.validation({"step": step, "stage": st.name, **metrics})
         self.dist.barrier()

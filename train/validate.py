@@ -9,18 +9,19 @@ import torch
 from pipeline import shards as shard_io
 
 from . import targets
-from .clips import ClipSpec, collate, make_clip
+from .clips import ClipConfig, ClipSpec, collate, make_clip
 from .metrics import aggregate_von_mises, video_depth, von_mises_video
 from .metrics.worldtrack import apd_epe
 
 
-def val_batches(shards, num_clips: int, frames: int, height: int, width: int, max_tracks: int = 1024):
-    """The first `num_clips` windows of the shards as single-clip batches (centre crops)."""
+def val_batches(shards, num_clips: int, frames: int, height: int, width: int, max_tracks: int | None):
+    """The first `num_clips` windows of the shards as single-clip batches (centre crops), sparse
+    clips keeping at most `max_tracks` tracks (None: all)."""
     spec = ClipSpec(frames, height, width)
     for i, sample in enumerate(shard_io.iter_samples(shards)):
         if i >= num_clips:
             break
-        clip = make_clip(sample, spec, np.random.default_rng(i), {"max_tracks": max_tracks}, augment=False)
+        clip = make_clip(sample, spec, np.random.default_rng(i), ClipConfig.centre_crop(max_tracks), augment=False)
         yield {k: torch.from_numpy(np.asarray(v)) for k, v in collate([clip], frames, height, width, max_tracks).items()}
 
 
