@@ -210,3 +210,22 @@ def test_the_trainer_plans_typed_stages(tmp_path):
     assert (last.final_stage, last.points0, last.loss.lambda_geo, last.datasets) == ("all", "pred", 5.0, {"kubric": 1.0})
     assert not uses_scene_heads(first) and uses_scene_heads(last)
     assert trainer.plans[0].state_dict() == {"steps_per_epoch": 4, "total_steps": 8, "epochs": 2.0}
+
+
+def test_the_sample_node_is_typed_and_its_values_live_in_the_yaml(tmp_path):
+    """The built-in sample's settings (conf/data/smoke.yaml, conf/evaluate.yaml) are SampleSpec's
+    fields exactly; a missing or misspelt key stops before any scene is made."""
+    from omegaconf import OmegaConf
+
+    from train.sample_shards import SampleSpec, ensure_sample_shards
+
+    conf = Path(__file__).resolve().parent.parent / "conf"
+    smoke = OmegaConf.to_container(OmegaConf.load(conf / "data" / "smoke.yaml"))["sample"]
+    evaluate = OmegaConf.to_container(OmegaConf.load(conf / "evaluate.yaml"))["sample"]
+    assert set(smoke) == _names(SampleSpec) == set(evaluate) - {"root"}
+    assert not any(f.default is not dataclasses.MISSING for f in dataclasses.fields(SampleSpec))
+    with pytest.raises(ValueError, match=r"sample: missing key\(s\) raw_size"):
+        ensure_sample_shards(tmp_path, {k: v for k, v in smoke.items() if k != "raw_size"})
+    with pytest.raises(ValueError, match=r"sample: unknown key\(s\) raw_sise"):
+        ensure_sample_shards(tmp_path, dict(smoke, raw_sise=64))
+    assert not list(tmp_path.iterdir())

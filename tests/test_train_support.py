@@ -11,7 +11,8 @@ from train.sample_shards import ensure_sample_shards
 
 CONF = str(Path(__file__).resolve().parent.parent / "conf")
 _CACHE: dict[str, Path] = {}
-SAMPLE = {"dataset": "kubric", "long_side": 112, "splits": {"train": 4, "validation": 1}, "num_frames": 24, "seed": 0}
+SAMPLE = {"dataset": "kubric", "long_side": 112, "splits": {"train": 4, "validation": 1}, "num_frames": 24, "seed": 0,
+          "raw_size": 128}
 
 
 def sample_shards(tmp_path_factory) -> Path:

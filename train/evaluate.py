@@ -76,7 +76,7 @@ def evaluate(cfg: dict) -> dict:
         from .sample_shards import ensure_sample_shards
 
         smp = cfg["sample"]
-        ensure_sample_shards(smp["root"], smp)
+        ensure_sample_shards(smp["root"], {k: v for k, v in smp.items() if k != "root"})
         data = str(Path(smp["root"]) / smp["dataset"] / "validation")
     paths = shard_io.shard_paths(data)
     if not paths:

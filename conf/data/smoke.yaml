@@ -20,3 +20,4 @@ sample:                    # made under <root> when <root>/kubric/train has no s
   splits: {train: 4, validation: 1}
   num_frames: 24
   seed: 0
+  raw_size: 128            # generated scenes' height and width before conversion
