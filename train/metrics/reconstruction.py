@@ -36,6 +36,8 @@ Fusion and alignment of an unposed prediction (DA3 ``datasets/{hiroom,eth3d,seve
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -153,7 +155,12 @@ OPEN3D_INSTALL = "pip install 'sm4rt-platform[recon]'"
 
 def require_open3d():
     """Open3D, or an ImportError saying how to get it (a missing wheel, or a system library its
-    Linux wheel links: libGL, libX11, libudev) and how to run without it."""
+    Linux wheel links: libGL, libX11, libudev) and how to run without it.
+
+    OpenMP threads that wait passively unless the user chose otherwise: with spinning waits
+    Open3D's TSDF integration ran 9-16x slower on a machine shared with other jobs
+    (benchmarks/RESULTS-da3bench-fusion.md); the result is the same either way."""
+    os.environ.setdefault("OMP_WAIT_POLICY", "passive")  # read when Open3D loads its OpenMP runtime
     try:
         import open3d
     except (ImportError, OSError) as exc:
