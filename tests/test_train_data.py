@@ -481,3 +481,16 @@ def test_a_bad_jitter_key_stops_the_loader_config_by_name():
         data.LoaderConfig(shards={}, weights={}, **missing, **STREAM)
     cfg = data.LoaderConfig(shards={}, weights={}, **dict(KW, jitter=None), **STREAM).clip_config
     assert cfg.jitter is None and cfg.zoom == (1.0, 1.3) and cfg.max_tracks == 1024
+
+
+def test_a_window_without_the_clip_asked_for_is_not_called_unreadable():
+    """A ClipError (here: no valid depth in the crop) is skipped and counted like unreadable data,
+    but its warning says the data is readable."""
+    from train.clips import ClipError
+
+    failures = data._Failures()
+    with pytest.warns(UserWarning, match=r"cannot give this clip \(the data is readable\): ClipError: no valid depth"):
+        failures(ClipError("no valid depth"))
+    with pytest.warns(UserWarning, match="skipping unreadable shard data: OSError"):
+        failures(OSError("truncated"))
+    assert failures.count == 2

@@ -16,8 +16,9 @@ Determinism (so a resumed run continues exactly):
   one window, and only the window stream and the dataset mix are advanced, without decoding.
 * Every rank runs the same number of batches per epoch, so DDP never waits on an exhausted rank.
 
-Corrupt or unreadable shards/samples are skipped with a warning; each batch carries `errors`, the
-number of failures its lane met since its previous batch, so the trainer can count them.
+Corrupt or unreadable shards/samples, and windows that cannot give the clip asked for, are skipped
+with a warning that says which; each batch carries `errors`, the number of windows its lane skipped
+since its previous batch, so the trainer can count them.
 """
 from __future__ import annotations
 
@@ -117,7 +118,10 @@ def _rng(*key: int) -> np.random.Generator:
 
 
 class _Failures:
-    """Counts (and warns about) unreadable shards and samples of one lane."""
+    """Counts (and warns about) the windows one lane skips: unreadable shard data, and windows
+    that cannot give the clip asked for (`ClipError`: too short, no valid depth in the crop). Both
+    kinds count in `errors` (a skipped window breaks the one-window-per-clip replay), but each is
+    named for what it is."""
 
     def __init__(self, limit: int = 200):
         self.count = 0
@@ -132,7 +136,9 @@ class _Failures:
         self.in_a_row += 1
         if self.in_a_row > self.limit:
             raise RuntimeError(f"{self.in_a_row} failures in a row reading shards; last: {exn}") from exn
-        warnings.warn(f"skipping unreadable shard data: {type(exn).__name__}: {str(exn)[:200]}", stacklevel=2)
+        what = ("skipping a window that cannot give this clip (the data is readable)" if isinstance(exn, ClipError)
+                else "skipping unreadable shard data")
+        warnings.warn(f"{what}: {type(exn).__name__}: {str(exn)[:200]}", stacklevel=2)
         return True
 
 
