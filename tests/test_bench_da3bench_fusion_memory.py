@@ -5,7 +5,8 @@ mesh samples; voxel means: the occupied voxels)."""
 import pytest
 
 from benchmarks.da3bench_fusion_memory import main, parse
-from train.metrics.reconstruction import require_open3d
+
+from .test_bench_da3bench_recon import needs_open3d
 
 
 def test_fusion_option_defaults_to_both_and_rejects_others():
@@ -14,12 +15,8 @@ def test_fusion_option_defaults_to_both_and_rejects_others():
         parse(["--fusion", "poisson"])
 
 
-def test_each_fusion_runs_at_a_tiny_size(monkeypatch, capsys):
-    try:
-        require_open3d()
-    except ImportError as exc:  # only a missing system library gets here (the wheel is in dev)
-        pytest.skip(str(exc))
-    monkeypatch.setenv("OMP_WAIT_POLICY", "passive")  # Open3D's OpenMP spins on a loaded CI core otherwise
+def test_each_fusion_runs_at_a_tiny_size(capsys):
+    needs_open3d()
     (tsdf,) = main(["--fusion", "tsdf", "--views", "3", "--hw", "16", "16", "--samples", "123"])
     assert (tsdf["fusion"], tsdf["views"], tsdf["hw"]) == ("tsdf", 3, [16, 16])
     assert tsdf["fused_points"] == 123  # the mesh's samples, as asked

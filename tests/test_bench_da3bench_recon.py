@@ -73,13 +73,13 @@ def _hiroom(root, scene="x/y/s1", alias=True):
 
 
 def needs_open3d(fusion="tsdf"):
-    """Skip a ``tsdf`` case where Open3D cannot be imported (its wheel is in ``dev``: only a missing
-    system library gets here); ``voxel_means`` never needs it."""
+    """Fail a ``tsdf`` case where Open3D cannot be imported: the default fusion must be tested, and
+    its wheel is in ``dev`` (the message names the missing piece); ``voxel_means`` never needs it."""
     if fusion == "tsdf":
         try:
             require_open3d()
         except ImportError as exc:
-            pytest.skip(str(exc))
+            pytest.fail(str(exc))
 
 
 def _run(root, pdir, out, *extra):

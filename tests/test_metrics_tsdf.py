@@ -19,7 +19,7 @@ VOXEL, TRUNC = 4.0 / 512.0, 0.04  # DA3's HiRoom / 7Scenes TSDF
 
 
 @pytest.fixture
-def open3d_or_skip():
+def open3d_or_fail():
     needs_open3d()
     return require_open3d()
 
@@ -53,7 +53,7 @@ def _box_distance(p):
     return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
 
 
-def test_tsdf_fusion_of_oracle_depth_lies_on_the_box_and_scores_f1_one(open3d_or_skip):
+def test_tsdf_fusion_of_oracle_depth_lies_on_the_box_and_scores_f1_one(open3d_or_fail):
     cams = _ring()
     fusion = TSDFFusion(VOXEL, TRUNC, depth_trunc=10.0)
     seen = []
@@ -72,7 +72,7 @@ def test_tsdf_fusion_of_oracle_depth_lies_on_the_box_and_scores_f1_one(open3d_or
     assert m["fscore"] > 0.995 and m["overall"] < VOXEL
 
 
-def test_depth_trunc_drops_far_depth_and_an_empty_volume_gives_da3s_fallback(open3d_or_skip):
+def test_depth_trunc_drops_far_depth_and_an_empty_volume_gives_da3s_fallback(open3d_or_fail):
     d = np.full((H, W), 1.0)
     d[:, W // 2:] = 3.0  # left half a wall at 1 m, right half one at 3 m
     c2w = np.eye(4)
@@ -108,9 +108,9 @@ def test_without_open3d_tsdf_stops_before_work_and_voxel_means_still_runs(tmp_pa
     assert "fusion=back-projection + voxel means (DEVIATION" in (tmp_path / "out2/results.md").read_text()
 
 
-def test_colour_type_nocolor_gives_da3s_rgb8_geometry_bit_for_bit(open3d_or_skip):
+def test_colour_type_nocolor_gives_da3s_rgb8_geometry_bit_for_bit(open3d_or_fail):
     """DA3 integrates RGB8 colour; TSDFFusion skips the images (NoColor): the same mesh and samples."""
-    o3d, integration = open3d_or_skip, open3d_or_skip.pipelines.integration
+    o3d, integration = open3d_or_fail, open3d_or_fail.pipelines.integration
     rgb8 = integration.ScalableTSDFVolume(voxel_length=VOXEL, sdf_trunc=TRUNC,
                                           color_type=integration.TSDFVolumeColorType.RGB8)
     ours = TSDFFusion(VOXEL, TRUNC, depth_trunc=10.0)
