@@ -3,6 +3,7 @@ results files, bad-input accounting, exit status."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -79,3 +80,11 @@ def test_neither_ckpt_nor_predictions_is_a_clear_error(release, tmp_path):
         evaluate.main(_args(root, tmp_path / "out", tmp_path, "ckpt=none"))
     with pytest.raises(SystemExit, match="bad override"):
         evaluate.main(["benchmark=tapvid3d", "benchmark.no_such_switch=1", f"predictions={tmp_path}"])
+
+
+def test_a_setting_outside_its_choices_stops_with_the_benchmark_and_the_choices():
+    from train.benchmarks.video_depth import ALIGNMENTS, VideoDepth
+
+    cfg = {"name": "video_depth", "alignments": [ALIGNMENTS[0], "scael"], "subsets": ["bonn"], "split": "all"}
+    with pytest.raises(SystemExit, match=rf"^video_depth: unknown alignment 'scael'; choose from {re.escape(str(ALIGNMENTS))}$"):
+        VideoDepth(cfg)

@@ -9,6 +9,7 @@ num_videos: 147         # the paper's count; the first N in the source's order (
 frames: 24              # the clip: first N frames (Table 4: 24 frames)
 movi_f_config: 512x512  # TFDS config read for source=movi_f
 movi_f_version: null    # null = highest present
+long_side: 518          # predict half: frames resized like model.predict (the clips are already at the model's size)
 resolution: {long_side: 518, multiple: 14}   # source=movi_f: the pipeline's conversion size (= the model's input)
 movi_f_alignment: {max_rms_residual: 0.002, max_rotation_deg: 0.5, max_translation: 0.002, max_bbox_error: 0.01, min_alignment_points: 50}  # dataset=movi_f's checks
 alignment: fg_median    # fg_median (paper: "all methods are aligned by foreground-object scale") | fg_per_object | median (TAPVid-3D global median, today's shard evaluation) | mean | per_trajectory | median_on_queries | none

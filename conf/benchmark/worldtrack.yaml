@@ -4,6 +4,7 @@ name: worldtrack
 target: train.benchmarks.worldtrack:WorldTrack
 root: null              # required: the release as downloaded (St4RTrack README): <root>/{adt_mini,ds_mini,po_mini,pstudio_mini}/*.npz
 subsets: [adt_mini, ds_mini, po_mini, pstudio_mini]   # the paper's ADT, DS, PO, PStudio (release folder names)
+long_side: 518          # predict half: frames resized like model.predict (long side 518, short side a multiple of 14)
 num_frames: 64          # the first 64 frames of file and prediction (--num_frames 64, scripts_run/eval.sh); null = all
 alignment: global       # the table's All numbers: global median-norm scale, no R/t (the paper's "Global Alignment", §2.3)
 # The table's Dynamic numbers: null = `alignment` refit on the dynamic tracks. The paper's table is

@@ -92,6 +92,12 @@ class Benchmark:
     def name(self) -> str:
         return str(self.cfg["name"])
 
+    def check_choices(self, what: str, values, allowed) -> None:
+        """Stop before any work when a listed setting has a value outside ``allowed``."""
+        for v in values:
+            if v not in allowed:
+                raise SystemExit(f"{self.name}: unknown {what} {v!r}; choose from {allowed}")
+
     @property
     def root(self) -> Path:
         root = self.cfg.get("root")
@@ -356,7 +362,7 @@ def predict_half(bench: Benchmark, ctx: RunContext, ckpt: dict, videos: list[Vid
         from .inference import Inference
 
         model = Inference.load(ctx.ckpt, ctx.model, ctx.device, ctx.seed, local_rank=_local_rank(),
-                               long_side=int(bench.cfg.get("long_side", 518)))
+                               long_side=int(bench.cfg["long_side"]))
         for v in todo:
             try:
                 arrays = bench.predict(model, v)

@@ -121,13 +121,11 @@ class DA3BenchPose(Benchmark):
         super().__init__(cfg)
         if cfg["composition"] not in COMPOSITIONS:
             raise SystemExit(f"da3bench: composition must be one of {COMPOSITIONS}, got {cfg['composition']!r}")
-        for s in cfg["subsets"]:
-            if s not in SUBSETS:
-                raise SystemExit(f"da3bench: unknown subset {s!r}; choose from {SUBSETS}")
-        self.modes = tuple(cfg.get("modes", ["pose"]))
+        self.check_choices("subset", cfg["subsets"], SUBSETS)
+        self.modes = tuple(cfg["modes"])
         if not self.modes or any(m not in MODES for m in self.modes):
             raise SystemExit(f"da3bench: modes must be a non-empty subset of {MODES}, got {list(self.modes)}")
-        self.fusion = str(cfg.get("fusion", "tsdf"))
+        self.fusion = str(cfg["fusion"])
         if self.fusion not in FUSIONS:
             raise SystemExit(f"da3bench: fusion must be one of {FUSIONS}, got {self.fusion!r}")
         if "recon_unposed" in self.modes and self.fusion == "tsdf":
@@ -166,7 +164,7 @@ class DA3BenchPose(Benchmark):
                 "auc": "1-degree histogram to T, mean of the cumulative sum (calculate_auc_np)",
                 "aggregation": "per scene, mean over scenes; average = mean over subsets",
                 "reference": "ByteDance-Seed/Depth-Anything-3 @ 2c21ea8 bench/utils.py compute_pose, bench/evaluator.py",
-                "predict_long_side": int(self.cfg.get("long_side", 518)), "modes": list(self.modes),
+                "predict_long_side": int(self.cfg["long_side"]), "modes": list(self.modes),
                 **({"reconstruction": self._recon_protocol()} if "recon_unposed" in self.modes else {})}
 
     def _recon_protocol(self) -> dict:
@@ -183,7 +181,7 @@ class DA3BenchPose(Benchmark):
                 "depth_trunc_m": {s: geo.MAX_DEPTH[s] for s in subs},
                 "scannetpp": "depth nearest to the COLMAP camera size, linear to 768 x 1024; prediction cropped "
                              "to the GT box + 0.1 m (DA3 eval3d)",
-                "gt": f"HiRoom fused_pcd points; ETH3D / 7Scenes / ScanNet++ meshes, {int(self.cfg.get('gt_samples', geo.GT_SAMPLES))} "
+                "gt": f"HiRoom fused_pcd points; ETH3D / 7Scenes / ScanNet++ meshes, {int(self.cfg['gt_samples'])} "
                       "area-uniform samples (seed 0; DA3: 1,000,000, Open3D sample_points_uniformly)",
                 "metric": "f1 = F-score at the threshold, strict <; mean over scenes"}
 
@@ -250,7 +248,7 @@ class DA3BenchPose(Benchmark):
                 raise BadInput(f"ground truth: {type(exc).__name__}: {exc}") from None
 
         try:
-            gt = geo.gt_points(self.root, video.subset, video.source, int(self.cfg.get("gt_samples", geo.GT_SAMPLES)))
+            gt = geo.gt_points(self.root, video.subset, video.source, int(self.cfg["gt_samples"]))
         except gt_errors as exc:
             raise BadInput(f"ground truth: {type(exc).__name__}: {exc}") from None
         points, scale = fuse_unposed(video.subset, frames(), arrays["depth"], arrays["intrinsics"],

@@ -243,8 +243,7 @@ def predict_arrays(model, sample: dict, grouping: dict | None, seed: int = 0) ->
 class KubricRigid(Benchmark):
     def __init__(self, cfg):
         super().__init__(cfg)
-        if cfg["alignment"] not in ALIGNMENTS:
-            raise SystemExit(f"kubric_rigid: unknown alignment {cfg['alignment']!r}; choose from {ALIGNMENTS}")
+        self.check_choices("alignment", [cfg["alignment"]], ALIGNMENTS)
         if cfg["source"] not in ("movi_f", "shards"):
             raise SystemExit(f"kubric_rigid: source must be movi_f or shards, got {cfg['source']!r}")
         self._movi = None

@@ -97,9 +97,7 @@ def image_frames(root, subset: str, name: str) -> list[Path]:
 class PoseTrajectory(Benchmark):
     def __init__(self, cfg):
         super().__init__(cfg)
-        for s in cfg["subsets"]:
-            if s not in SUBSETS:
-                raise SystemExit(f"pose_trajectory: unknown subset {s!r}; choose from {SUBSETS}")
+        self.check_choices("subset", cfg["subsets"], SUBSETS)
 
     def videos(self) -> list[Video]:
         return [Video(s, n) for s in self.cfg["subsets"] for n in sequences(s)]
@@ -123,7 +121,7 @@ class PoseTrajectory(Benchmark):
                 "ate": "RMSE of the translation part", "rpe": "delta = 1 frame, RMSE of translation / rotation angle (deg)",
                 "aggregation": "plain mean over sequences (MonST3R calculate_averages)",
                 "reference": "Junyi42/monst3r @ 574cc77 dust3r/utils/vo_eval.py eval_metrics (evo 1.38 conventions)",
-                "predict_long_side": int(self.cfg.get("long_side", 518))}
+                "predict_long_side": int(self.cfg["long_side"])}
 
     def predict(self, model, video: Video) -> dict:
         try:

@@ -57,9 +57,7 @@ def split_files(split: str, subset: str) -> list[str]:
 class TapVid3D(Benchmark):
     def __init__(self, cfg):
         super().__init__(cfg)
-        for s in cfg["scalings"]:
-            if s not in SCALINGS:
-                raise SystemExit(f"tapvid3d: unknown scaling {s!r}; choose from {SCALINGS}")
+        self.check_choices("scaling", cfg["scalings"], SCALINGS)
 
     def videos(self) -> list[Video]:
         out = []

@@ -35,12 +35,8 @@ METRICS = {"abs_rel": "abs_rel", "delta_1.25": "delta_1", "delta_1.25^2": "delta
 class VideoDepth(Benchmark):
     def __init__(self, cfg):
         super().__init__(cfg)
-        for a in cfg["alignments"]:
-            if a not in ALIGNMENTS:
-                raise SystemExit(f"video_depth: unknown alignment {a!r}; choose from {ALIGNMENTS}")
-        for s in cfg["subsets"]:
-            if s not in vd.SUBSETS:
-                raise SystemExit(f"video_depth: unknown subset {s!r}; choose from {vd.SUBSETS}")
+        self.check_choices("alignment", cfg["alignments"], ALIGNMENTS)
+        self.check_choices("subset", cfg["subsets"], vd.SUBSETS)
         if cfg["split"] not in SPLITS:
             raise SystemExit(f"video_depth: split must be one of {SPLITS}, got {cfg['split']!r}")
 
@@ -84,7 +80,7 @@ class VideoDepth(Benchmark):
             "aggregation": "per subset, mean over sequences weighted by valid pixels (depth_metric.ipynb)",
             "delta": "max(p/g, g/p) < 1.25 (strict), p clamped >= 1e-5",
             "reference": "Junyi42/monst3r @ 574cc77 dust3r/depth_eval.py depth_evaluation, depth_metric.ipynb",
-            "predict_long_side": int(c.get("long_side", 518)),
+            "predict_long_side": int(c["long_side"]),
         }
 
     # -- predict half

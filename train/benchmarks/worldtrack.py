@@ -275,9 +275,8 @@ class WorldTrack(Benchmark):
 
     def __init__(self, cfg):
         super().__init__(cfg)
-        for a in list(cfg["alignments"]) + [cfg["alignment"], cfg.get("dynamic_alignment") or cfg["alignment"]]:
-            if a not in ALIGNMENTS:
-                raise SystemExit(f"worldtrack: unknown alignment {a!r}; choose from {ALIGNMENTS}")
+        self.check_choices("alignment", list(cfg["alignments"]) + [cfg["alignment"], cfg.get("dynamic_alignment")
+                                                                   or cfg["alignment"]], ALIGNMENTS)
         for a in (cfg["alignment"], cfg.get("dynamic_alignment") or cfg["alignment"]):
             if a not in cfg["alignments"]:
                 raise SystemExit(f"worldtrack: alignment {a!r} must also be in benchmark.alignments")
