@@ -89,7 +89,7 @@ def test_new_scene_metadata_with_pickled_dicts_is_read_without_unpickling(scenes
     with pytest.raises(ValueError, match="Object arrays cannot be loaded"):
         with np.load(path, allow_pickle=False) as data:
             data["image_collection"]
-    arrays = dict(np.load(path, allow_pickle=True))
+    arrays = dict(np.load(path, allow_pickle=True))  # the file this test just wrote (trusted), to plant a bomb in it
     arrays["image_collection"] = np.array(_Boom(), dtype=object)  # pickled: would explode if loaded
     np.savez(path, **arrays)
     fd.write_scannetpp(root / "objtraj", dslr, metadata="new_scene_metadata.npz")
