@@ -201,8 +201,9 @@ class PixelMap:
                 "convention": "u_sample = sx * u_source + ox (pixel centres at integers)"}
 
 
-def target_size(height: int, width: int, long_side: int, multiple: int = 14) -> tuple[int, int]:
-    """(H', W') with the long side `long_side` and both sides multiples of `multiple`, aspect kept."""
+def target_size(height: int, width: int, long_side: int, multiple: int) -> tuple[int, int]:
+    """(H', W') with the long side `long_side` and both sides multiples of `multiple` (the model's patch
+    size, which callers pass from their config), aspect kept."""
     if long_side % multiple:
         raise ValueError(f"long side {long_side} is not a multiple of {multiple}")
     scale = long_side / max(height, width)

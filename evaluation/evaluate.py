@@ -50,11 +50,12 @@ Outputs: ``<out>/evaluation.json`` (config, checkpoint, per-video and aggregate 
 
 from __future__ import annotations
 
+import itertools
 import json
 import sys
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Iterable, Iterator, Sequence
 
 
 from common import cli
@@ -84,19 +85,19 @@ def evaluate(cfg: dict) -> dict:
         raise SystemExit(f"no shards (.tar) found at {data}")
     device = resolve_device(cfg["device"])
     model, ckpt_info = load_model(cfg["ckpt"], cfg["model"], device, int(cfg["seed"]))
-    infer = Inference(model, device, ckpt_info)
+    # the shards' clips are fed as stored (the pipeline wrote them at the model's input size): no resize
+    infer = Inference(model, device, ckpt_info, long_side=None)
+    check_shard_clips_fit(cfg, paths, infer)
     g = cfg["grouping"]
     rows = {"model": []}
     if g["enabled"]:
         rows["model (adaptive)"] = []
     skipped = []
-    for i, sample in enumerate(shard_io.iter_samples(paths)):
-        if cfg["max_samples"] is not None and i >= int(cfg["max_samples"]):
-            break
-        if sample["meta"]["motion"] != "dense_rigid":
+    for i, sample in enumerate(evaluated(shard_io.iter_samples(paths), cfg)):
+        s = clip_frames(sample["meta"], cfg)
+        if s is None:
             skipped.append({"key": sample["__key__"], "reason": f"motion {sample['meta']['motion']}"})
             continue
-        s = sample["depth"].shape[0] if cfg["frames"] is None else min(int(cfg["frames"]), sample["depth"].shape[0])
         for k in ("rgb", "depth", "intrinsics", "cam2world", "instance_se3"):
             sample[k] = sample[k][:s]
         arrays = predict_arrays(infer, sample, g if g["enabled"] else None, int(cfg["seed"]))
@@ -134,6 +135,43 @@ def evaluate(cfg: dict) -> dict:
               file=sys.stderr, flush=True)
     print(f"wrote {out_dir / 'evaluation.json'} and {out_dir / 'evaluation.md'}", flush=True)
     return results
+
+
+def evaluated(samples: Iterable, cfg: dict) -> Iterator:
+    """The samples (decoded, or their metas) the shard evaluation reads: the first `max_samples`."""
+    return itertools.islice(samples, None if cfg["max_samples"] is None else int(cfg["max_samples"]))
+
+
+def clip_frames(meta: dict, cfg: dict) -> int | None:
+    """Frames of the clip fed for a sample (its first `frames`); None: not scored (not dense_rigid)."""
+    if meta["motion"] != "dense_rigid":
+        return None
+    return int(meta["num_frames"]) if cfg["frames"] is None else min(int(cfg["frames"]), int(meta["num_frames"]))
+
+
+def largest_clips(metas: Iterable[dict], cfg: dict) -> list[tuple[int, int, int]]:
+    """The (frames, height, width) of the clips the shard evaluation feeds that no other clip
+    exceeds in every dimension (one size for shards of one conversion), largest first. The clips
+    are the samples' own frames at their stored size, so the shards' metas (`num_frames`, `height`,
+    `width`) give them exactly."""
+    sizes = {(f, int(m["height"]), int(m["width"])) for m in evaluated(metas, cfg)
+             if (f := clip_frames(m, cfg)) is not None}
+    top = [a for a in sizes if not any(b != a and all(x <= y for x, y in zip(a, b)) for b in sizes)]
+    return sorted(top, key=lambda c: c[0] * c[1] * c[2], reverse=True)
+
+
+def check_shard_clips_fit(cfg: dict, paths: list[str], infer) -> None:
+    """Before the first forward pass: each largest clip of the shards (read from their headers,
+    `pipeline.shards.iter_metas`) must fit the GPU of `plan:` (model.memory_plan.check_inference,
+    as model.predict and benchmark= check); one `error:` line otherwise."""
+    from model import memory_plan
+
+    if memory_plan.check_gpu(cfg["plan"], infer.device) is None:
+        return  # plan.check=false, or a CPU run with no GPU named: no headers read
+    for frames, height, width in largest_clips(shard_io.iter_metas(paths), cfg):
+        cli.reporting(memory_plan.check_inference)(
+            cfg["plan"], infer.device, infer.model.cfg, frames, height, width, infer.precision,
+            "train.evaluate: the largest clip of the shards", fewer="frames=N")
 
 
 def benchmark_config(argv: Sequence[str]):
@@ -211,7 +249,7 @@ def check_benchmark_fits(cfg) -> None:
         frames, what = int(window.frames), f"train.evaluate benchmark={name}: a window of its largest video"
     cli.reporting(memory_plan.check_inference)(
         dict(cfg.plan), cli.resolve_device(str(cfg.device)), mcfg, frames, int(height), int(width),
-        "bf16" if mcfg.bf16_autocast else "fp32", what)
+        memory_plan.precision(mcfg), what)
 
 
 def main(argv: Sequence[str] | None = None) -> dict | None:

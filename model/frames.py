@@ -3,7 +3,8 @@
 Frames are the sorted image files of a folder (or one image), or the frames of a video (OpenCV),
 RGB uint8. ``resize_frames`` is the released inference's resizing: the size is taken from the
 first frame, the long side becomes ``long_side`` (518) and the short side the nearest multiple of
-14 (at least 14), aspect kept, Lanczos resampling (Pillow).
+the model's patch size (``patch_size`` of conf/model/, 14; at least one patch), aspect kept,
+Lanczos resampling (Pillow).
 """
 
 from __future__ import annotations
@@ -57,9 +58,10 @@ def read_frames(source: str | Path, max_frames: int | None = None, stride: int =
     return frames, names, fps
 
 
-def resize_frames(frames: list[np.ndarray], long_side: int, multiple: int = 14) -> np.ndarray:
+def resize_frames(frames: list[np.ndarray], long_side: int, multiple: int) -> np.ndarray:
     """The released resizing: size from the first frame, long side ``long_side``, short side the
-    nearest multiple of 14 (>= 14), Lanczos. Returns (S, H, W, 3) uint8."""
+    nearest multiple of ``multiple`` (the model's patch size; at least one), Lanczos. Returns
+    (S, H, W, 3) uint8."""
     from PIL import Image
 
     from common.geometry import target_size

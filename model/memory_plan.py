@@ -163,11 +163,12 @@ def fits(peak: int, gpu: dict, headroom: dict) -> bool:
     return peak <= usable_bytes(int(float(gpu["memory_gib"]) * GIB), headroom)
 
 
-def larger_gpu_or_fewer_frames(peak: int, frames: int, headroom: dict) -> str:
-    """The smallest GPU of conf/gpus.yaml that holds `peak`, else fewer frames."""
+def larger_gpu_or_fewer_frames(peak: int, frames: int, headroom: dict, fewer: str = "windows") -> str:
+    """The smallest GPU of conf/gpus.yaml that holds `peak`, else fewer frames (`fewer`: the
+    command's way to get them)."""
     table = gpu_table()
     bigger = [n for n in sorted(table, key=lambda n: table[n]["memory_gib"]) if fits(peak, table[n], headroom)]
-    return f"gpu={bigger[0]}" if bigger else f"fewer frames than {frames} (windows)"
+    return f"gpu={bigger[0]}" if bigger else f"fewer frames than {frames} ({fewer})"
 
 
 
@@ -341,6 +342,12 @@ def measure(run: Callable[[], None], model, optimizer=None, mode=None) -> Measur
                     peak=tracker.peak, flops=tracker.flops)
 
 
+def precision(model_cfg) -> str:
+    """What a forward pass of this model (its ModelConfig) runs in on a GPU: bf16 under the model's
+    own autocast regions (``bf16_autocast``), else fp32; the plans' ``precision``."""
+    return "bf16" if model_cfg.bf16_autocast else "fp32"
+
+
 def emulate_gpu_autocast(model, precision: str) -> None:
     """bf16: the model's GPU autocast regions (trunk, motion encoder) in bf16 also off CUDA, so the
     simulation on CPU tensors has the GPU run's dtypes; fp32: no autocast."""
@@ -385,8 +392,9 @@ def plan_inference(model_cfg: Mapping, frames: int, height: int, width: int, pre
 
 
 def check_inference(plan_cfg: dict, device, model_cfg, frames: int, height: int, width: int, precision: str,
-                    what: str) -> None:
-    """model.predict / train.evaluate: the forward pass of the largest video must fit."""
+                    what: str, fewer: str = "windows") -> None:
+    """model.predict / train.evaluate: the forward pass of the largest video must fit (`fewer`: how
+    the command runs on fewer frames, for the message when no GPU of conf/gpus.yaml holds it)."""
     gpu = check_gpu(plan_cfg, device)
     if gpu is None:
         return
@@ -394,7 +402,7 @@ def check_inference(plan_cfg: dict, device, model_cfg, frames: int, height: int,
     p = plan_inference(cfg, frames, height, width, precision)
     headroom = plan_settings()["headroom"]
     check_fits(p.peak_bytes, int(float(gpu["memory_gib"]) * GIB), f"{what} {frames}x{height}x{width}",
-                  larger_gpu_or_fewer_frames(p.peak_bytes, frames, headroom), headroom)
+                  larger_gpu_or_fewer_frames(p.peak_bytes, frames, headroom, fewer), headroom)
 
 
 def check_gpu(plan_cfg: dict, device) -> dict | None:

@@ -8,8 +8,8 @@ Options are ``key=value`` (dotted for nested keys); the defaults and their meani
 ``conf/predict.yaml``. Frames are the sorted image files of a folder, or the frames of a video
 (OpenCV). They are resized like the released inference (``model.frames``): the size is taken from
 the first frame, the long side becomes ``long_side`` (518) and the short side the nearest multiple
-of 14 (at least 14), aspect kept, Lanczos resampling (Pillow). The model runs on the GPU when
-there is one. Pictures are drawn by ``common.drawing``, files written by ``model.export``.
+of the model's patch size (14; at least one patch), aspect kept, Lanczos resampling (Pillow). The
+model runs on the GPU when there is one. Pictures are drawn by ``common.drawing``, files written by ``model.export``.
 
 Checkpoints (``ckpt=``, told apart by content in ``model.checkpoint.load_model``):
   * ``none``: a randomly initialised ``model=`` config (``model=tiny`` for smoke tests); the run
@@ -65,7 +65,7 @@ from .export_scene import check_kinds
 from .export import write_ply, write_video
 from .frames import read_frames, resize_frames
 from .intrinsics import read_intrinsics, reconcile
-from .memory_plan import check_inference
+from .memory_plan import check_inference, precision
 from .windows import Stitcher, device_fits, plan_windows
 
 
@@ -95,14 +95,13 @@ def predict(cfg: dict) -> dict:
     device = cli.resolve_device(cfg["device"])
     frames, names, video_fps = read_frames(cfg["input"], cfg["max_frames"], cfg["stride"])
     fps = float(cfg["fps"] or video_fps or 10.0)
-    images = resize_frames(frames, int(cfg["long_side"]))
+    model, ckpt_info = load_model(cfg["ckpt"], cfg["model"], device, int(cfg["seed"]))  # its patch size sizes the frames
+    images = resize_frames(frames, int(cfg["long_side"]), model.cfg.patch_size)
     s, h, w = images.shape[:3]
     print(f"{s} frames of {frames[0].shape[1]}x{frames[0].shape[0]} -> {w}x{h}, device {device}", flush=True)
     known_k = None if cli.is_none(cfg["intrinsics"]) else cli.reporting(read_intrinsics)(
         cfg["intrinsics"], s, int(cfg["stride"]), frames[0].shape[:2], (h, w))
-
-    model, ckpt_info = load_model(cfg["ckpt"], cfg["model"], device, int(cfg["seed"]))
-    prec = precision(model)
+    prec = precision(model.cfg)
     try:
         plan = plan_windows(cfg["window"], s, lambda: device_fits(cfg["plan"], asdict(model.cfg), h, w, device, prec))
     except ValueError as exc:  # a window setting that cannot work, said in one line
@@ -147,11 +146,6 @@ def predict(cfg: dict) -> dict:
         print(RANDOM_BANNER.format(name=ckpt_info["model"]), file=sys.stderr, flush=True)
     print(f"wrote {out_dir}: {', '.join(k for k in files)} (model {t_model:.2f} s)", flush=True)
     return summary
-
-
-def precision(model) -> str:
-    """What the forward pass runs in on a GPU (the memory plan's ``precision``)."""
-    return "bf16" if model.cfg.bf16_autocast else "fp32"
 
 
 def predict_windowed(cfg, model, ckpt_info, plan, images, names, fps, device, out_dir, t_start, known_k) -> dict:

@@ -39,7 +39,7 @@ class PatchEmbed(nn.Module):
 
 
 class Trunk(nn.Module):
-    def __init__(self, cfg: TrunkConfig, patch_size: int = 14):
+    def __init__(self, cfg: TrunkConfig, patch_size: int):
         super().__init__()
         if min(cfg.out_layers) < cfg.alt_start:
             raise ValueError("output layers must come after alt_start (they carry the camera token)")

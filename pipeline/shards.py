@@ -311,6 +311,28 @@ def iter_samples(path_or_paths) -> Iterator[dict]:
         yield decode_sample(raw)
 
 
+def iter_metas(path_or_paths) -> Iterator[dict]:
+    """The checked meta.json of each sample of the shards, in the order `iter_samples` yields them,
+    reading nothing else: a local shard's tar headers are walked with seeks over the image and
+    array members (cheap however large the shard), a URL's stream is read through."""
+    import tarfile
+
+    from webdataset.gopen import gopen
+
+    for url in shard_paths(path_or_paths):
+        local = Path(url).is_file()
+        stream = None if local else gopen(url)
+        try:
+            with tarfile.open(url, "r:*") if local else tarfile.open(fileobj=stream, mode="r|*") as tar:
+                for member in tar:
+                    if member.isfile() and member.name.endswith(".meta.json"):
+                        key = member.name[: -len(".meta.json")]
+                        yield decode_meta({"__key__": key, "meta.json": tar.extractfile(member).read()})
+        finally:
+            if stream is not None:
+                stream.close()
+
+
 # --------------------------------------------------------------------------- dense rigid motion
 
 

@@ -88,7 +88,7 @@ def test_first_frame_alignment_ignores_a_few_outliers():
 
 def test_resize_map_updates_intrinsics_exactly():
     k = geo.intrinsics_from_focal(35, 32, 128, 96)
-    pm = geo.resize_map((96, 128), geo.target_size(96, 128, 518))
+    pm = geo.resize_map((96, 128), geo.target_size(96, 128, 518, 14))
     k2 = pm.apply_to_intrinsics(k)
     point = np.array([0.3, -0.2, 2.0])
     uv, _ = geo.project(point, k)
@@ -101,11 +101,11 @@ def test_resize_map_updates_intrinsics_exactly():
 
 
 def test_target_size_keeps_aspect_in_multiples_of_14():
-    assert geo.target_size(512, 512, 518) == (518, 518)
-    assert geo.target_size(480, 640, 518) == (392, 518)
-    assert geo.target_size(1280, 720, 518) == (518, 294)
+    assert geo.target_size(512, 512, 518, 14) == (518, 518)
+    assert geo.target_size(480, 640, 518, 14) == (392, 518)
+    assert geo.target_size(1280, 720, 518, 14) == (518, 294)
     with pytest.raises(ValueError):
-        geo.target_size(10, 10, 500)
+        geo.target_size(10, 10, 500, 14)
 
 
 def test_resize_nearest_never_blends_ids():

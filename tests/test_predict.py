@@ -37,7 +37,10 @@ def run(frames_dir, tmp_path_factory):
 
 
 def test_released_resizing():
-    sizes = [resize_frames([np.zeros((h, w, 3), np.uint8)], 518).shape[1:3]
+    from model.config import ModelConfig
+
+    patch = ModelConfig.named("giant").patch_size  # the model config's patch size (14), as callers pass it
+    sizes = [resize_frames([np.zeros((h, w, 3), np.uint8)], 518, patch).shape[1:3]
              for h, w in ((480, 854), (500, 500), (854, 480), (60, 90))]
     assert sizes == [(294, 518), (518, 518), (518, 294), (350, 518)]
 

@@ -84,10 +84,9 @@ def count_flops(model_cfg, frames: int, height: int, width: int) -> dict:
                       "Adaptive = forward + track recomposition; HDBSCAN (not torch) not counted"}
 
 
-def _frames_for(bench: "Efficiency", n: int, frames: int, size) -> list[tuple[str, np.ndarray]]:
-    """(name, uint8 (S, H, W, 3) at ``size``) per input video."""
-    from model.frames import resize_frames
-
+def _frames_for(bench: "Efficiency", model, n: int, frames: int, size) -> list[tuple[str, np.ndarray]]:
+    """(name, uint8 (S, H, W, 3) at ``size``) per input video; ``model`` (an Inference whose
+    long_side is the long side of ``size``) resizes them as the predict half does."""
     h, w = size
     if bench.cfg["source"] == "random":
         rng = np.random.default_rng(int(bench.cfg["seed"]))
@@ -104,7 +103,7 @@ def _frames_for(bench: "Efficiency", n: int, frames: int, size) -> list[tuple[st
     for v in kub.videos():
         rgb = kub.sample(v)["rgb"]
         if rgb.shape[1:3] != (h, w):
-            rgb = resize_frames(list(rgb), max(h, w))
+            rgb = model.resize(rgb)
         if rgb.shape[1:3] != (h, w):
             raise SystemExit(f"efficiency: {v.name} resizes to {rgb.shape[1:3]}, not the configured size {h}x{w}")
         out.append((v.name, rgb))
@@ -188,7 +187,8 @@ class Efficiency(Benchmark):
         from common.cli import is_none
 
         if cuda or not is_none(ctx.ckpt):  # a checkpoint carries its config; ckpt=none on CPU needs no weights
-            model = Inference.load(ctx.ckpt, ctx.model, ctx.device if cuda else "cpu", ctx.seed)
+            # long side of `size` (518): Kubric frames of another size are resized to it as the predict half does
+            model = Inference.load(ctx.ckpt, ctx.model, ctx.device if cuda else "cpu", ctx.seed, long_side=max(h, w))
             model_cfg = model.model.cfg
         else:
             model_cfg = ctx.model
@@ -202,14 +202,14 @@ class Efficiency(Benchmark):
                    "paper": plain(c.get("paper"))}
         g = plain(c["grouping"])
         if cuda:
-            inputs = _frames_for(self, int(c["num_videos"]), frames, (h, w))
+            inputs = _frames_for(self, model, int(c["num_videos"]), frames, (h, w))
             timing = measure(model, inputs, g, int(c["warmup"]), cuda=True, seed=ctx.seed)
             results.update(timing=timing, videos={"expected": int(c["num_videos"]), "measured": len(inputs)},
                            incomplete=len(inputs) < int(c["num_videos"]), gpu=True)
             code = 1 if results["incomplete"] else 0
         else:
             # the path on a tiny model and a small clip: proves the code runs, is no Table 5 number
-            tiny = Inference.load("none", "tiny", "cpu", ctx.seed)
+            tiny = Inference.load("none", "tiny", "cpu", ctx.seed, long_side=None)  # random frames at its size, not resized
             t = c["cpu_path_test"]
             rng = np.random.default_rng(int(c["seed"]))
             clip = [("random_tiny", rng.integers(0, 256, (int(t["frames"]), int(t["size"][0]), int(t["size"][1]), 3),

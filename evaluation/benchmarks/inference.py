@@ -4,8 +4,9 @@ Loading is ``model.checkpoint.load_model``'s (every checkpoint kind it accepts; 
 weights of ``model=`` for smoke tests, announced loudly). On CUDA the forward pass runs under
 bf16 autocast (the model keeps its float32 heads, see ``model.sm4rt``); on CPU in float32, which
 is what tiny models in tests use. Frames are resized as ``model.predict`` does (long side
-``long_side``, short side a multiple of 14, Lanczos), so a benchmark prediction and
-``python -m model.predict`` see the same input.
+``long_side``, the benchmark's ``long_side`` of conf/benchmark/; short side a multiple of the
+model's patch size, Lanczos), so a benchmark prediction and ``python -m model.predict`` see the
+same input.
 """
 
 from __future__ import annotations
@@ -38,14 +39,14 @@ class Inference:
     model: torch.nn.Module
     device: torch.device
     info: dict
-    long_side: int = 518
+    long_side: int | None  # resize's long side (a benchmark's `long_side`); None: clips come at the model's size (shards)
     window: dict | None = None  # the benchmark's ``window:`` (model.windows.plan_windows); None: one pass
     last_window: dict | None = None  # the plan of the last forward call when it ran windowed, else None
     plan: dict | None = None  # the command's ``plan:`` (gpu, memory_gib) that window=auto plans against; None: the visible GPU
 
     @classmethod
-    def load(cls, ckpt, model_cfg="giant", device="auto", seed: int = 0, local_rank: int = 0,
-             long_side: int = 518, window: dict | None = None, plan: dict | None = None) -> "Inference":
+    def load(cls, ckpt, model_cfg, device, seed: int, *, long_side: int | None, local_rank: int = 0,
+             window: dict | None = None, plan: dict | None = None) -> "Inference":
         from model.checkpoint import load_model
         from common.cli import resolve_device
 
@@ -61,11 +62,21 @@ class Inference:
             return torch.autocast("cuda", dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
+    @property
+    def precision(self) -> str:
+        """What the forward pass runs in on a GPU (the memory plan's ``precision``)."""
+        from model.memory_plan import precision
+
+        return precision(self.model.cfg)
+
     def resize(self, frames) -> np.ndarray:
         """uint8 (S, H, W, 3) frames -> the model's input size (``model.frames.resize_frames``)."""
         from model.frames import resize_frames
 
-        return resize_frames(list(frames), self.long_side)
+        if self.long_side is None:
+            raise ValueError("this Inference was made for clips at the model's input size (long_side=None); "
+                             "pass the benchmark's long_side to resize frames")
+        return resize_frames(list(frames), self.long_side, self.model.cfg.patch_size)
 
     def forward(self, images: np.ndarray, keys=OUTPUT_KEYS, raw: bool = False):
         """``images`` uint8 (S, H, W, 3) at the model's input size -> float32 numpy arrays of the
@@ -95,9 +106,9 @@ class Inference:
         from model.windows import Stitcher, device_fits, plan_windows
 
         s, h, w = images.shape[:3]
-        prec = "bf16" if self.model.cfg.bf16_autocast else "fp32"
         gpu = self.plan or {"gpu": None, "memory_gib": None}
-        plan = plan_windows(self.window, s, lambda: device_fits(gpu, asdict(self.model.cfg), h, w, self.device, prec))
+        plan = plan_windows(self.window, s,
+                            lambda: device_fits(gpu, asdict(self.model.cfg), h, w, self.device, self.precision))
         if not plan["windowed"]:
             return None
         if raw:
