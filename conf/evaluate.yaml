@@ -30,7 +30,7 @@ grouping:               # also score "(adaptive)": HDBSCAN grouping of the weigh
   revert_threshold: null
   backend: auto
   fit_points: null
-plan:                   # before the model runs on a GPU, plan its forward pass of the benchmark's largest video (conf/plan.yaml benchmarks) (model/memory_plan.py)
+plan:                   # before the model runs on a GPU, plan its forward pass of the largest clip: the benchmark's largest video (conf/plan.yaml benchmarks), or without benchmark= the shards' (their meta.json) (model/memory_plan.py)
   check: true           # false: skip the check
   gpu: null             # null: the visible GPU; a name of conf/gpus.yaml (e.g. rtx5880) checks against it on any machine
   memory_gib: null      # check against this much GPU memory instead (tests)

@@ -18,7 +18,10 @@ the same shards on Table 4's protocol):
 ``model.checkpoint.load_model``: platform ``.safetensors``, trainer ``step-*.pt``, a run folder,
 the released ``sm4rt.pt``, or ``none`` = random ``model=`` weights for smoke tests, announced
 loudly). ``data=null`` evaluates the built-in sample's validation shards (made under
-``sample.root`` on first use).
+``sample.root`` on first use). Before the first clip, on a GPU (or the one ``plan.gpu`` /
+``plan.memory_gib`` names), the largest clip the run will feed (from the shards' ``meta.json``)
+is planned and one that does not fit is refused in one line (``check_shard_clips_fit``;
+``plan.check=false`` skips).
 
 Per video (a ``dense_rigid`` shard sample; the clip is its first ``frames`` frames), the model
 runs on the RGB in [0, 1] (eval mode, P0 = predicted frame-0 points) and is scored with
