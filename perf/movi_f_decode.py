@@ -1,9 +1,9 @@
 """Records/s for reading the TFDS MOVi-F release (pipeline/sources/movi_f.py), 1 and 2 processes.
 
-    python perf/movi_f_decode.py [--repeat 16] [--out perf/RESULTS-movi_f.md]
+    python perf/movi_f_decode.py [--repeat 48] [--out perf/RESULTS-movi_f.md]
 
-Input: the fixture's three 128x128 records (../shared/reference/fixtures/movi_f_tfds) repeated
-into two temporary shards of ``--repeat * 3`` records each, plus a synthetic 512x512 variant
+Input: the test fixture's genuine 128x128 record (tests/fixtures/movi_f_tfds, the validation video
+900) repeated into two temporary shards of ``--repeat`` records each, plus a synthetic 512x512 variant
 (the fixture's frames upscaled and re-encoded as PNG, flows tiled, features.json patched) so
 the full-resolution release's cost can be estimated. Stages timed per record:
 
@@ -34,10 +34,8 @@ sys.path.insert(0, str(ROOT))
 
 from pipeline.sources import movi_f as mf  # noqa: E402
 from pipeline.sources import tfrecord as tfr  # noqa: E402
+from tests.fixtures.movi_f_record import write_movi_f_tfds  # noqa: E402
 
-FIXTURE = ROOT.parent / "shared/reference/fixtures/movi_f_tfds"
-if not FIXTURE.is_dir():
-    FIXTURE = Path("/work/shared/reference/fixtures/movi_f_tfds")
 STAGES = ("read", "parse", "decode", "scene")
 
 
@@ -84,9 +82,9 @@ def _upscale_record(data: bytes, factor: int) -> bytes:
 
 
 def _make_dataset(tmp: Path, res: int, repeat: int) -> tuple[Path, list[Path]]:
-    src = mf.find_movi_f_dir(FIXTURE, "128x128")
-    recs = [r.data for s in ("train", "validation")
-            for sh in mf.list_movi_f_shards(FIXTURE, s, "128x128")
+    fixture = write_movi_f_tfds(tmp / "fixture")
+    src = mf.find_movi_f_dir(fixture, "128x128")
+    recs = [r.data for sh in mf.list_movi_f_shards(fixture, "validation", "128x128")
             for r in tfr.iter_records(sh.path)]
     spec = (src / "features.json").read_text()
     if res != 128:
@@ -139,8 +137,8 @@ def _machine() -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--repeat", type=int, default=16, help="fixture copies per 128px shard")
-    ap.add_argument("--repeat-512", type=int, default=1, help="fixture copies per 512px shard")
+    ap.add_argument("--repeat", type=int, default=48, help="copies of the fixture's record per 128px shard")
+    ap.add_argument("--repeat-512", type=int, default=3, help="copies of the fixture's record per 512px shard")
     ap.add_argument("--out", default=str(ROOT / "perf/RESULTS-movi_f.md"))
     ap.add_argument("--note", default="", help="free text for the results file (load, etc.)")
     args = ap.parse_args()
@@ -165,8 +163,8 @@ def main() -> None:
         f"- Machine: {_machine()}",
         f"- Command: `python perf/movi_f_decode.py --repeat {args.repeat} "
         f"--repeat-512 {args.repeat_512}`",
-        "- Input: the fixture's 3 records (128x128, 24 frames, ~2.4 MB each) repeated into 2 "
-        "shards; the 512x512 rows use the same scenes upscaled 4x and re-encoded as PNG "
+        "- Input: the test fixture's record (128x128, 24 frames, 2.4 MB) repeated into 2 "
+        "shards; the 512x512 rows use the same scene upscaled 4x and re-encoded as PNG "
         "(synthetic, smoother than real renders, so PNG decode is if anything cheaper than on "
         "the real release). The fixture's flows are all zero (1-byte varints); real flows are "
         "uint16 codes stored as int64 varints of up to 3 bytes, so `parse` costs more on real "

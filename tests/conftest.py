@@ -1,4 +1,5 @@
-"""Shared fixtures: generated Kubric-format scenes with known motion, a small local Ray."""
+"""Shared fixtures: generated Kubric-format scenes with known motion, the committed reference files
+(tests/fixtures), a small local Ray."""
 from __future__ import annotations
 
 import os
@@ -15,18 +16,28 @@ from omegaconf import OmegaConf  # noqa: E402
 
 from pipeline import synthetic  # noqa: E402
 
-def _shared_reference() -> Path:
-    """`../shared/reference` beside the checkout (CI lays it there), else SM4RT_SHARED_REFERENCE,
-    else the workplace's usual place."""
-    for candidate in (os.environ.get("SM4RT_SHARED_REFERENCE"),
-                      Path(__file__).resolve().parents[2] / "shared" / "reference",
-                      "/work/shared/reference"):
-        if candidate and Path(candidate).is_dir():
-            return Path(candidate)
-    raise FileNotFoundError("../shared/reference not found: set SM4RT_SHARED_REFERENCE")
+from .fixtures.movi_f_record import write_movi_f_tfds  # noqa: E402
+
+# Reference files committed with the tests (tests/fixtures/README.md says what each is and where it
+# came from): state-dict listings, the released model's reduced forward passes, one MOVi-F record.
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
 
 
-SHARED_REFERENCE = _shared_reference()
+def state_dict_listing(name: str) -> dict[str, tuple[int, ...]]:
+    """{tensor name: shape} of a committed state-dict listing (tests/fixtures/<name>, a TSV of
+    key, shape, dtype)."""
+    shapes = {}
+    for line in (FIXTURES / name).read_text().splitlines()[1:]:
+        key, shape, _ = line.split("\t")
+        shapes[key] = tuple(int(v) for v in shape.strip("()").split(",") if v.strip())
+    return shapes
+
+
+@pytest.fixture(scope="session")
+def movi_f_root(tmp_path_factory) -> Path:
+    """The TFDS MOVi-F data_dir, written once (read-only: copy it before changing it)."""
+    return write_movi_f_tfds(tmp_path_factory.mktemp("movi_f_tfds"))
+
 
 # Small scenes keep the suite fast; 112 = 8 * 14, so `long_side=112` keeps the pixel grid as is.
 SIZE = 112

@@ -48,7 +48,8 @@ from pipeline.sample_data import ensure_builtin_sample
 from pipeline.sources import build_source
 
 from . import fake_datasets as fd
-from .conftest import SHARED_REFERENCE, SIZE, job_config
+from .conftest import SIZE, job_config
+from .fixtures.movi_f_record import write_movi_f_tfds
 
 
 def convert_all(cfg: dict) -> dict[str, dict[str, bytes]]:
@@ -86,7 +87,9 @@ def case_kubric(tmp: Path) -> dict:
 
 
 def case_movi_f(tmp: Path) -> dict:
-    cfg = _dataset(SHARED_REFERENCE / "fixtures" / "movi_f_tfds", "movi_f", config="128x128", version=None,
+    # the released validation video 900 (tests/fixtures/movi_f_tfds); recorded when the fixture also
+    # held the train videos 500 and 501, its line is the one kept of the three
+    cfg = _dataset(write_movi_f_tfds(tmp / "movi_f_tfds"), "movi_f", config="128x128", version=None,
                    alignment={})
     cfg["resolution"]["long_side"] = 126
     return cfg

@@ -16,7 +16,7 @@ from model.checkpoint import CheckpointNotFoundError, load_model, resolve_checkp
 from model.predict import main as predict_main
 from common import cli
 
-from .conftest import SHARED_REFERENCE
+from .fixtures.movi_f_record import MOVI_F_DIR
 
 ROOT = Path(__file__).resolve().parent.parent
 no_cuda = pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA GPU")
@@ -86,8 +86,8 @@ def test_preprocess_dataset_typo_lists_the_choices(tmp_path):
     assert "dataset=movi_f" in line and "dataset=stereo4d" in line
 
 
-def test_preprocess_movi_f_missing_config(tmp_path):
-    data_dir = SHARED_REFERENCE / "fixtures" / "movi_f_tfds" / "movi_f" / "128x128" / "1.0.0"
+def test_preprocess_movi_f_missing_config(tmp_path, movi_f_root):
+    data_dir = movi_f_root / MOVI_F_DIR
     for config in ("128x128", "256x256"):
         shutil.copytree(data_dir, tmp_path / "tfds" / "movi_f" / config / "1.0.0")
     line = preprocess(tmp_path, "dataset=movi_f", f"dataset.root={tmp_path / 'tfds'}", "dataset.config=512x512")

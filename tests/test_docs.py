@@ -12,10 +12,9 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 README_MAX_LINES = 320
-# What users and contributors read. perf/ and tests/ are left out on purpose: they locate the test
-# fixtures that live outside the repository (docs/install.md, "Test fixtures outside the repository").
+# What users and contributors read and run, the tests and their fixtures included (tests/fixtures).
 STANDALONE = ("README.md", "Makefile", "pyproject.toml", "common", "pipeline", "model", "evaluation", "train",
-              "conf", "docs", "infra")
+              "conf", "docs", "infra", "perf", "tests")
 OUTSIDE = re.compile(r"\.\./shared|(?<![\w./-])reference/")
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 FENCE = re.compile(r"^```.*?^```", re.S | re.M)
@@ -95,7 +94,9 @@ def _tracked() -> list[Path]:
 def test_nothing_points_outside_the_repository():
     found = []
     for path in _tracked():
-        if not path.is_file() or path.suffix in {".png", ".jpg", ".npz", ".npy"}:
+        if not path.is_file() or path.suffix in {".png", ".jpg", ".npz", ".npy", ".gz"}:
+            continue
+        if path == Path(__file__).resolve():  # this file spells out what it looks for
             continue
         for n, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
             if OUTSIDE.search(line):

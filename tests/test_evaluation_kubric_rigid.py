@@ -16,8 +16,6 @@ from evaluation import evaluate
 from evaluation.benchmarks import kubric_rigid as kr
 from evaluation.benchmarks.core import REPO_ROOT, load_npz, write_npz
 
-from .test_movi_f_tfds import FIXTURE_ROOT
-
 
 @pytest.fixture(scope="module")
 def shard_dir(raw_root, tmp_path_factory):
@@ -113,15 +111,15 @@ def test_noised_predictions_score_what_the_metric_functions_give(shard_dir, tmp_
         assert 0.0 < res["metrics"][alignment]["SM4RT"]["average_jaccard"] < 1.0
 
 
-def test_movi_f_source_on_the_genuine_tfds_fixture(tmp_path):
-    bench = _bench(root=str(FIXTURE_ROOT), source="movi_f", movi_f_config="128x128",
+def test_movi_f_source_on_the_genuine_tfds_fixture(tmp_path, movi_f_root):
+    bench = _bench(root=str(movi_f_root), source="movi_f", movi_f_config="128x128",
                    **{"resolution.long_side": 126})
     videos = bench.videos()
     assert [v.subset for v in videos] == ["validation"] and len(videos) == 1  # the fixture's one validation record
     sample = bench.sample(videos[0])
     assert sample["rgb"].shape == (24, 126, 126, 3) and sample["meta"]["source"]["video_name"] == "900"
     _write_oracles(bench, tmp_path / "pred", _oracle)
-    res = evaluate.main(["benchmark=kubric_rigid", f"benchmark.root={FIXTURE_ROOT}", "benchmark.movi_f_config=128x128",
+    res = evaluate.main(["benchmark=kubric_rigid", f"benchmark.root={movi_f_root}", "benchmark.movi_f_config=128x128",
                          "benchmark.resolution.long_side=126", "benchmark.num_tracks=300", f"out={tmp_path / 'out'}",
                          f"predictions={tmp_path / 'pred'}", "benchmark.workers=1"])
     assert res["videos"]["expected"] == res["videos"]["scored"] == 1

@@ -2,28 +2,17 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 import torch
 
 from model import SM4RT, ModelConfig
 from model.checkpoint import CheckpointError, load, load_da3, load_official, save, to_ours
 
-from .conftest import SHARED_REFERENCE
+from .conftest import state_dict_listing
 
-REF = SHARED_REFERENCE
 RELEASED_TOTAL = 1_376_983_897
 RAY_BRANCH = 14_574_684  # head.scratch.*_aux.*, shared LayerNorm counted once
 ADAPTER_0 = 2_360_832  # motion_base_decoder.feature_adapters.0
-
-
-def read_tsv(name: str) -> dict[str, tuple[int, ...]]:
-    shapes = {}
-    for line in (REF / name).read_text().splitlines()[1:]:
-        key, shape, _ = line.split("\t")
-        shapes[key] = tuple(int(v) for v in shape.strip("()").split(",") if v.strip())
-    return shapes
 
 
 def meta_state(shapes: dict[str, tuple[int, ...]]) -> dict[str, torch.Tensor]:
@@ -54,14 +43,14 @@ def test_giant_parameter_count_is_released():
 
 
 def test_every_released_tensor_maps_with_its_shape():
-    released = read_tsv("official_state_dict.tsv")
+    released = state_dict_listing("official_state_dict.tsv")
     own = {k: tuple(v.shape) for k, v in giant().state_dict().items()}
     assert {to_ours(k): s for k, s in released.items()} == own
 
 
 @pytest.mark.parametrize("keep", [True, False])
 def test_load_official_accounts_for_every_key(keep):
-    state = meta_state(read_tsv("official_state_dict.tsv"))
+    state = meta_state(state_dict_listing("official_state_dict.tsv"))
     state = {"module." + k: v for k, v in state.items()}  # DDP prefix and wrapper are accepted
     cfg = {**ModelConfig.named("giant").to_dict(), "keep_unused_released_weights": keep}
     model = load_official({"model": state}, cfg, device="meta")
@@ -69,22 +58,22 @@ def test_load_official_accounts_for_every_key(keep):
 
 
 def test_load_official_names_missing_and_unexpected_keys():
-    state = meta_state(read_tsv("official_state_dict.tsv"))
+    state = meta_state(state_dict_listing("official_state_dict.tsv"))
     del state["motion_base_decoder.blocks.2.ls1.gamma"]
     with pytest.raises(CheckpointError, match=r"motion_base_decoder\.blocks\.2\.ls1\.gamma"):
         load_official(state, "giant", device="meta")
-    state = meta_state(read_tsv("official_state_dict.tsv"))
+    state = meta_state(state_dict_listing("official_state_dict.tsv"))
     state["twist_decoder.extra.weight"] = torch.empty(3, device="meta")
     with pytest.raises(CheckpointError, match=r"twist_decoder\.extra\.weight"):
         load_official(state, "giant", device="meta")
-    state = meta_state(read_tsv("official_state_dict.tsv"))
+    state = meta_state(state_dict_listing("official_state_dict.tsv"))
     state["cam_dec.fc_t.weight"] = torch.empty(4, 3072, device="meta")
     with pytest.raises(CheckpointError, match=r"camera_head\.fc_t\.weight"):
         load_official(state, "giant", device="meta")
 
 
 def test_da3_giant_layout_loads_and_reports_new():
-    state = meta_state(read_tsv("da3_giant_state_dict.tsv"))
+    state = meta_state(state_dict_listing("da3_giant_state_dict.tsv"))
     model = giant(keep_unused_released_weights=False)
     report = load_da3(state, model)
     # 847 shared tensors, of which the 100 of the ray branch are not held by a lean model.

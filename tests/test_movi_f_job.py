@@ -6,7 +6,6 @@ cameras, land on the stored depth there unless something hides them (then they l
 and never float in front of the surface.
 """
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from pipeline import shards
 from pipeline.job import run_job
 
 from .conftest import job_config
-from .test_movi_f_tfds import DATA_DIR, FIXTURE_ROOT
+from .fixtures.movi_f_record import MOVI_F_DIR, write_movi_f_tfds
 
 
 def movi_cfg(root, out):
@@ -28,18 +27,18 @@ def movi_cfg(root, out):
 
 
 @pytest.fixture(scope="module")
-def converted(tmp_path_factory):
+def converted(tmp_path_factory, movi_f_root):
     out = tmp_path_factory.mktemp("movi_f_out")
-    result = run_job(movi_cfg(FIXTURE_ROOT, out))
+    result = run_job(movi_cfg(movi_f_root, out))
     return result, out
 
 
 def test_every_record_becomes_a_dense_rigid_sample(converted):
     result, out = converted
-    assert result.failed == 0 and result.count("written") == 3
+    assert result.failed == 0 and result.count("written") == 1
     samples = list(shards.iter_samples(out / "movi_f"))
-    assert [s["meta"]["split"] for s in samples] == ["train", "train", "validation"]
-    assert [s["meta"]["source"]["video_name"] for s in samples] == ["500", "501", "900"]
+    assert [s["meta"]["split"] for s in samples] == ["validation"]
+    assert [s["meta"]["source"]["video_name"] for s in samples] == ["900"]
     for s in samples:
         assert s["meta"]["motion"] == "dense_rigid" and s["rgb"].shape == (24, 126, 126, 3)
         a = s["meta"]["alignment"]
@@ -76,10 +75,10 @@ def test_tracks_land_on_later_depth_or_behind_it(converted):
                     assert in_front[part].mean() < 0.005, (s["__key__"], t, in_front[part].mean())
 
 
-def _copy_fixture(tmp_path):
-    root = tmp_path / "tfds"
-    shutil.copytree(FIXTURE_ROOT, root)
-    return root, root / DATA_DIR.relative_to(FIXTURE_ROOT) / "movi_f-train.tfrecord-00000-of-00001"
+def _copy_fixture(tmp_path, copies):
+    """The fixture with its record ``copies`` times in the validation shard, and that shard."""
+    root = write_movi_f_tfds(tmp_path / "tfds", copies)
+    return root, root / MOVI_F_DIR / "movi_f-validation.tfrecord-00000-of-00001"
 
 
 def _report(out):
@@ -89,28 +88,28 @@ def _report(out):
 def test_a_corrupt_record_is_reported_and_the_rest_converted(tmp_path):
     from pipeline.sources.tfrecord import index_records
 
-    root, shard = _copy_fixture(tmp_path)
-    (off0, _), (off1, len1) = index_records(shard)
+    root, shard = _copy_fixture(tmp_path, 3)
+    (off0, _), (off1, len1), _ = index_records(shard)
     data = bytearray(shard.read_bytes())
     data[off1 + 12 + len1 // 2] ^= 0xFF  # inside record 1's data: its CRC no longer matches
     shard.write_bytes(bytes(data))
     result = run_job(movi_cfg(root, tmp_path / "out"))
     rep = _report(tmp_path / "out")
-    assert rep[("train", "00000_00000")]["status"] == "written"
-    assert rep[("train", "00000_00001")]["status"] == "failed"
-    assert "CRC" in rep[("train", "00000_00001")]["reason"] and "record 1" in rep[("train", "00000_00001")]["reason"]
     assert rep[("validation", "00000_00000")]["status"] == "written"
+    assert rep[("validation", "00000_00001")]["status"] == "failed"
+    assert "CRC" in rep[("validation", "00000_00001")]["reason"] and "record 1" in rep[("validation", "00000_00001")]["reason"]
+    assert rep[("validation", "00000_00002")]["status"] == "written"  # the record after it too
     assert result.failed == 1
 
 
 def test_a_truncated_shard_accounts_for_its_lost_records(tmp_path):
     from pipeline.sources.tfrecord import index_records
 
-    root, shard = _copy_fixture(tmp_path)
-    (_, _), (off1, len1) = index_records(shard)
-    shard.write_bytes(shard.read_bytes()[: off1 + 6])  # record 1's header is cut
+    root, shard = _copy_fixture(tmp_path, 3)
+    (_, _), (off1, len1), _ = index_records(shard)
+    shard.write_bytes(shard.read_bytes()[: off1 + 6])  # record 1's header is cut: records 1 and 2 are lost
     run_job(movi_cfg(root, tmp_path / "out"))
     rep = _report(tmp_path / "out")
-    assert rep[("train", "00000_00000")]["status"] == "written"
-    lost = rep[("train", "00000_00001")]
-    assert lost["status"] == "failed" and "framing broken at record 1" in lost["reason"]
+    assert rep[("validation", "00000_00000")]["status"] == "written"
+    for lost in (rep[("validation", "00000_00001")], rep[("validation", "00000_00002")]):
+        assert lost["status"] == "failed" and "framing broken at record 1" in lost["reason"]

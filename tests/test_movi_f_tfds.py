@@ -1,7 +1,9 @@
 """The TFDS MOVi-F reader (pipeline/sources/tfrecord.py, pipeline/sources/movi_f.py).
 
-Runs on the genuine TFDS fixture fixtures/movi_f_tfds (outside the repository: docs/install.md; 2 train + 1
-validation video, 128x128, 24 frames) plus corrupted / hand-written TFRecords in tmp.
+Runs on a genuine TFDS record (tests/fixtures/movi_f_tfds: the validation video 900 of the 128x128
+configuration, 24 frames, as released; conftest.write_movi_f_tfds writes it out) plus corrupted /
+hand-written TFRecords in tmp. Where two records are needed, the released record's frame is stored twice:
+TFRecord frames are independent, so the concatenation is the two-record file TensorFlow writes.
 """
 from __future__ import annotations
 
@@ -20,12 +22,11 @@ from pipeline.sources import movi_f as mf
 from pipeline.sources import tfrecord as tfr
 from pipeline.sources.kubric_scene import KubricScene
 
-from .conftest import RESOLUTION, SHARED_REFERENCE
+from .conftest import RESOLUTION
+from .fixtures.movi_f_record import MOVI_F_DIR, write_movi_f_tfds
 
-FIXTURE_ROOT = SHARED_REFERENCE / "fixtures" / "movi_f_tfds"
-DATA_DIR = FIXTURE_ROOT / "movi_f/128x128/1.0.0"
-TRAIN = DATA_DIR / "movi_f-train.tfrecord-00000-of-00001"
-VALID = DATA_DIR / "movi_f-validation.tfrecord-00000-of-00001"
+VALID_NAME = "movi_f-validation.tfrecord-00000-of-00001"
+RECORD_LENGTH = 2382275  # the released record's data; its frame adds 16 bytes
 S, H, W = 24, 128, 128
 
 
@@ -143,18 +144,43 @@ def quat_to_rot(q):
 
 
 @pytest.fixture(scope="module")
-def decoder():
-    return mf.TfdsExampleDecoder.from_dir(DATA_DIR)
+def root(movi_f_root):
+    """The TFDS data_dir holding movi_f/ (read-only)."""
+    return movi_f_root
 
 
 @pytest.fixture(scope="module")
-def decoded(decoder):
+def data_dir(root):
+    return root / MOVI_F_DIR
+
+
+@pytest.fixture(scope="module")
+def valid(data_dir):
+    return data_dir / VALID_NAME
+
+
+@pytest.fixture(scope="module")
+def pair_root(tmp_path_factory):
+    """The fixture with its record's frame twice in the shard (module docstring)."""
+    return write_movi_f_tfds(tmp_path_factory.mktemp("pair"), copies=2)
+
+
+@pytest.fixture(scope="module")
+def pair(pair_root):
+    """A two-record file in TensorFlow's framing (read-only)."""
+    return pair_root / MOVI_F_DIR / VALID_NAME
+
+
+@pytest.fixture(scope="module")
+def decoder(data_dir):
+    return mf.TfdsExampleDecoder.from_dir(data_dir)
+
+
+@pytest.fixture(scope="module")
+def decoded(decoder, root):
     """{split: [MoviFRecord, ...]} for the whole fixture."""
-    out = {}
-    for split in ("train", "validation"):
-        out[split] = [r for sh in mf.list_movi_f_shards(FIXTURE_ROOT, split, "128x128")
-                      for r in mf.iter_movi_f(sh, decoder, errors="raise")]
-    return out
+    return {"validation": [r for sh in mf.list_movi_f_shards(root, "validation", "128x128")
+                           for r in mf.iter_movi_f(sh, decoder, errors="raise")]}
 
 
 @pytest.fixture(scope="module")
@@ -165,8 +191,10 @@ def scenes(decoded, decoder):
 
 
 @pytest.fixture(scope="module")
-def train_records():
-    return [r.data for r in tfr.iter_records(TRAIN)]
+def record(valid):
+    """The released record's data (a serialized tf.train.Example)."""
+    (only,) = [r.data for r in tfr.iter_records(valid)]
+    return only
 
 
 # --------------------------------------------------------------------------------------------
@@ -200,12 +228,14 @@ def test_roundtrip_own_writer(tmp_path):
     assert q.read_bytes() == p.read_bytes()
 
 
-def test_fixture_framing_is_byte_exact():
+def test_fixture_framing_is_byte_exact(valid, pair):
     """Re-framing the fixture's records with encode_record gives TensorFlow's bytes back."""
-    blob = TRAIN.read_bytes()
-    recs = [r.data for r in tfr.iter_records(TRAIN)]
-    assert b"".join(tfr.encode_record(r) for r in recs) == blob
-    assert tfr.index_records(TRAIN) == [(0, 2361962), (2361978, 2420119)]
+    for path in (valid, pair):
+        blob = path.read_bytes()
+        recs = [r.data for r in tfr.iter_records(path)]
+        assert b"".join(tfr.encode_record(r) for r in recs) == blob
+    assert tfr.index_records(valid) == [(0, RECORD_LENGTH)]
+    assert tfr.index_records(pair) == [(0, RECORD_LENGTH), (RECORD_LENGTH + 16, RECORD_LENGTH)]
 
 
 def _flip(path: Path, pos: int, out: Path) -> Path:
@@ -215,30 +245,30 @@ def _flip(path: Path, pos: int, out: Path) -> Path:
     return out
 
 
-def test_bad_data_crc_names_record(tmp_path, decoder):
-    second = tfr.index_records(TRAIN)[1][0]
-    p = _flip(TRAIN, second + 12 + 5000, tmp_path / "movi_f-train.tfrecord-00000-of-00001")
+def test_bad_data_crc_names_record(tmp_path, decoder, data_dir, pair):
+    second = tfr.index_records(pair)[1][0]
+    p = _flip(pair, second + 12 + 5000, tmp_path / "movi_f-train.tfrecord-00000-of-00001")
     with pytest.raises(tfr.RecordCRCError) as ei:
         list(tfr.iter_records(p))
     assert ei.value.index == 1 and ei.value.offset == second and not ei.value.in_header
     assert "record 1" in str(ei.value) and "data CRC" in str(ei.value)
     # report mode: record 0 decodes, record 1 is reported, nothing raised
-    shutil.copy(DATA_DIR / "features.json", tmp_path / "features.json")
+    shutil.copy(data_dir / "features.json", tmp_path / "features.json")
     out = list(mf.iter_movi_f(p, decoder, split="train"))
     assert [r.index for r in out] == [0, 1]
-    assert out[0].error is None and out[0].example["metadata"]["video_name"] == b"500"
+    assert out[0].error is None and out[0].example["metadata"]["video_name"] == b"900"
     assert isinstance(out[1].error, tfr.RecordCRCError) and out[1].example is None
     # a flipped byte in the first record does not hide the second
-    p2 = _flip(TRAIN, 12 + 100, tmp_path / "x.tfrecord")
+    p2 = _flip(pair, 12 + 100, tmp_path / "x.tfrecord")
     out = list(tfr.iter_records(p2, errors="report"))
     assert out[0].error is not None and out[1].error is None and out[1].data is not None
     # unchecked reading returns the bytes as stored
-    assert len(next(tfr.iter_records(p2, check_crc=False)).data) == 2361962
+    assert len(next(tfr.iter_records(p2, check_crc=False)).data) == RECORD_LENGTH
 
 
-def test_bad_length_crc_stops(tmp_path):
-    second = tfr.index_records(TRAIN)[1][0]
-    p = _flip(TRAIN, second + 2, tmp_path / "x.tfrecord")
+def test_bad_length_crc_stops(tmp_path, pair):
+    second = tfr.index_records(pair)[1][0]
+    p = _flip(pair, second + 2, tmp_path / "x.tfrecord")
     with pytest.raises(tfr.RecordCRCError) as ei:
         tfr.index_records(p)
     assert ei.value.in_header and ei.value.index == 1 and ei.value.offset == second
@@ -247,9 +277,9 @@ def test_bad_length_crc_stops(tmp_path):
 
 
 @pytest.mark.parametrize("cut", [5, 12 + 1000, -3])
-def test_truncated_file(tmp_path, cut):
-    blob = TRAIN.read_bytes()
-    second = tfr.index_records(TRAIN)[1][0]
+def test_truncated_file(tmp_path, cut, pair):
+    blob = pair.read_bytes()
+    second = tfr.index_records(pair)[1][0]
     p = tmp_path / "t.tfrecord"
     p.write_bytes(blob[:second + cut] if cut > 0 else blob[:cut])
     with pytest.raises(tfr.TruncatedRecordError) as ei:
@@ -290,32 +320,31 @@ def test_parse_example_roundtrip():
 # the data directory
 
 
-def test_find_dir_and_shards(tmp_path):
-    for root in (FIXTURE_ROOT, FIXTURE_ROOT / "movi_f", FIXTURE_ROOT / "movi_f/128x128", DATA_DIR):
-        assert mf.find_movi_f_dir(root, "128x128") == DATA_DIR
-    assert mf.find_movi_f_dir(FIXTURE_ROOT, "128x128", "1.0.0") == DATA_DIR
-    assert mf.find_movi_f_dir(FIXTURE_ROOT) == DATA_DIR  # no config named: the only one present
+def test_find_dir_and_shards(root, data_dir, valid):
+    for where in (root, root / "movi_f", root / "movi_f/128x128", data_dir):
+        assert mf.find_movi_f_dir(where, "128x128") == data_dir
+    assert mf.find_movi_f_dir(root, "128x128", "1.0.0") == data_dir
+    assert mf.find_movi_f_dir(root) == data_dir  # no config named: the only one present
     with pytest.raises(FileNotFoundError, match=r"'512x512' not found .* holds 128x128; pass dataset.config=128x128"):
-        mf.find_movi_f_dir(FIXTURE_ROOT, "512x512")
+        mf.find_movi_f_dir(root, "512x512")
     with pytest.raises(FileNotFoundError):
-        mf.find_movi_f_dir(FIXTURE_ROOT, "128x128", "2.0.0")
-    train = mf.list_movi_f_shards(FIXTURE_ROOT, "train", "128x128")
-    val = mf.list_movi_f_shards(FIXTURE_ROOT, "validation", "128x128")
-    assert [(s.path, s.num_records, s.shard_index, s.num_shards) for s in train] == [(TRAIN, 2, 0, 1)]
-    assert [(s.path, s.num_records) for s in val] == [(VALID, 1)]
-    for s in train + val:  # dataset_info.json's counts are the files' counts
+        mf.find_movi_f_dir(root, "128x128", "2.0.0")
+    val = mf.list_movi_f_shards(root, "validation", "128x128")
+    assert [(s.path, s.num_records, s.shard_index, s.num_shards) for s in val] == [(valid, 1, 0, 1)]
+    for s in val:  # dataset_info.json's counts are the files' counts
         assert len(tfr.index_records(s.path)) == s.num_records
-    with pytest.raises(KeyError, match="test"):
-        mf.list_movi_f_shards(FIXTURE_ROOT, "test", "128x128")
-    info = mf.load_dataset_info(FIXTURE_ROOT, "128x128")
+    for split in ("test", "train"):  # the fixture keeps the validation split only
+        with pytest.raises(KeyError, match=split):
+            mf.list_movi_f_shards(root, split, "128x128")
+    info = mf.load_dataset_info(root, "128x128")
     assert (info.name, info.config, info.version) == ("movi_f", "128x128", "1.0.0")
-    assert info.splits["train"].num_bytes == TRAIN.stat().st_size
+    assert info.splits["validation"].num_bytes == valid.stat().st_size
 
 
-def test_other_configs_and_default_template(tmp_path):
+def test_other_configs_and_default_template(tmp_path, data_dir, record):
     """256x256 / 512x512 are found by config name; names follow the template even with
     several shards and with no filepathTemplate (older TFDS); missing shards are reported."""
-    info = json.loads((DATA_DIR / "dataset_info.json").read_text())
+    info = json.loads((data_dir / "dataset_info.json").read_text())
     for config in ("256x256", "512x512"):
         d = tmp_path / "movi_f" / config / "1.0.0"
         d.mkdir(parents=True)
@@ -324,32 +353,30 @@ def test_other_configs_and_default_template(tmp_path):
         i2["splits"][0]["shardLengths"] = ["1", "1"]
         del i2["splits"][0]["filepathTemplate"]
         (d / "dataset_info.json").write_text(json.dumps(i2))
-        shutil.copy(DATA_DIR / "features.json", d)
-        recs = [r.data for r in tfr.iter_records(TRAIN)]
+        shutil.copy(data_dir / "features.json", d)
         for k in range(2):
-            fast_write_tfrecord(d / f"movi_f-train.tfrecord-{k:05d}-of-00002", [recs[k]])
-        shutil.copy(VALID, d)
-        sh = mf.list_movi_f_shards(tmp_path, "train", config)
-        assert [s.path.name for s in sh] == ["movi_f-train.tfrecord-00000-of-00002",
-                                            "movi_f-train.tfrecord-00001-of-00002"]
+            fast_write_tfrecord(d / f"movi_f-validation.tfrecord-{k:05d}-of-00002", [record])
+        sh = mf.list_movi_f_shards(tmp_path, "validation", config)
+        assert [s.path.name for s in sh] == ["movi_f-validation.tfrecord-00000-of-00002",
+                                            "movi_f-validation.tfrecord-00001-of-00002"]
         assert mf.load_dataset_info(tmp_path, config).config == config
-    (tmp_path / "movi_f/512x512/1.0.0/movi_f-train.tfrecord-00001-of-00002").unlink()
+    (tmp_path / "movi_f/512x512/1.0.0/movi_f-validation.tfrecord-00001-of-00002").unlink()
     with pytest.raises(FileNotFoundError, match="00001-of-00002"):
-        mf.list_movi_f_shards(tmp_path, "train", "512x512")
+        mf.list_movi_f_shards(tmp_path, "validation", "512x512")
 
 
-def _copy_config(root: Path, config: str) -> Path:
+def _copy_config(data_dir: Path, root: Path, config: str) -> Path:
     """The genuine 128x128 TFDS folder, filed under another configuration's name."""
     d = root / "movi_f" / config / "1.0.0"
-    shutil.copytree(DATA_DIR, d)
+    shutil.copytree(data_dir, d)
     return d
 
 
-def test_config_chosen_from_what_is_there(tmp_path, capsys):
+def test_config_chosen_from_what_is_there(tmp_path, capsys, root, data_dir):
     """Only one configuration downloaded (the common case): it is used, and the log says so;
     several: the requested one, else an error listing them with the override to pass."""
     only = tmp_path / "only"
-    shutil.copytree(FIXTURE_ROOT, only)
+    shutil.copytree(root, only)
     assert mf.choose_config(only) == ("128x128", f"dataset.config not set: using 128x128, the only "
                                                  f"configuration in {only / 'movi_f'}")
     assert mf.choose_config(only / "movi_f") [0] == "128x128"
@@ -357,13 +384,13 @@ def test_config_chosen_from_what_is_there(tmp_path, capsys):
     assert mf.choose_config(only / "movi_f/128x128/1.0.0") == ("128x128", None)
     source = mf.MoviFSource(only, mf.KubricOptions(long_side=56, multiple=RESOLUTION["multiple"]), config=None)
     refs = source.list_scenes()
-    assert len(refs) == 3 and "using 128x128, the only configuration" in capsys.readouterr().out
+    assert len(refs) == 1 and "using 128x128, the only configuration" in capsys.readouterr().out
     sample = next(source.convert(refs[0]))  # the tasks find the same configuration
     assert sample.meta["dataset"] == "movi_f" and max(sample.rgb.shape[1:3]) == 56
 
     several = tmp_path / "several"
-    _copy_config(several, "128x128")
-    d256 = _copy_config(several, "256x256")
+    _copy_config(data_dir, several, "128x128")
+    d256 = _copy_config(data_dir, several, "256x256")
     assert mf.find_movi_f_dir(several, "256x256") == d256
     assert mf.choose_config(several, "128x128") == ("128x128", None)
     with pytest.raises(mf.MoviFConfigError, match=r"holds the configurations 128x128, 256x256; "
@@ -378,29 +405,27 @@ def test_config_chosen_from_what_is_there(tmp_path, capsys):
         mf.choose_config(tmp_path / "empty")
 
 
-def test_spec_shapes_follow_features_json(tmp_path):
+def test_spec_shapes_follow_features_json(data_dir, record):
     """The shapes come from features.json: a 256x256 spec rejects the 128x128 records."""
-    spec = json.loads((DATA_DIR / "features.json").read_text().replace('"128"', '"256"'))
-    dec = mf.TfdsExampleDecoder(spec, DATA_DIR)
+    spec = json.loads((data_dir / "features.json").read_text().replace('"128"', '"256"'))
+    dec = mf.TfdsExampleDecoder(spec, data_dir)
     video = next(lf for lf in dec.leaves if lf.key == "video")
     assert (video.seq, video.shape) == ((24,), (256, 256, 3))
-    rec = next(tfr.iter_records(TRAIN)).data
     with pytest.raises(mf.FeatureDecodeError) as ei:
-        dec(rec)
+        dec(record)
     assert ei.value.feature in ("backward_flow", "depth", "forward_flow", "normal", "video",
                                 "object_coordinates", "segmentations")
 
 
-def test_record_ranges():
+def test_record_ranges(pair_root):
     sh = [mf.ShardInfo(Path("a"), "train", 0, 2, 5), mf.ShardInfo(Path("b"), "train", 1, 2, 3)]
     assert [(r.shard.path.name, r.start, r.stop) for r in mf.record_ranges(sh, 2)] == [
         ("a", 0, 2), ("a", 2, 4), ("a", 4, 5), ("b", 0, 2), ("b", 2, 3)]
     assert [(r.start, r.stop) for r in mf.record_ranges(sh)] == [(0, 5), (0, 3)]
-    # a range of the fixture reads only its records
-    train = mf.list_movi_f_shards(FIXTURE_ROOT, "train", "128x128")
-    rr = mf.record_ranges(train, 1)
-    got = [[r.example["metadata"]["video_name"] for r in mf.iter_movi_f(x)] for x in rr]
-    assert got == [[b"500"], [b"501"]]
+    # a range of the two-record fixture reads only its records
+    rr = mf.record_ranges(mf.list_movi_f_shards(pair_root, "validation", "128x128"), 1)
+    got = [[(r.index, r.example["metadata"]["video_name"]) for r in mf.iter_movi_f(x)] for x in rr]
+    assert got == [[(0, b"900")], [(1, b"900")]]
 
 
 # --------------------------------------------------------------------------------------------
@@ -463,7 +488,7 @@ def _flat_keys(d, pre=""):
 
 
 def test_decoded_structure(decoded):
-    names = {"train": [b"500", b"501"], "validation": [b"900"]}
+    names = {"validation": [b"900"]}
     for split, recs in decoded.items():
         assert [r.example["metadata"]["video_name"] for r in recs] == names[split]
         for r in recs:
@@ -488,7 +513,7 @@ def test_decoded_structure(decoded):
             assert ex["instances"]["bbox_frames"][0].dtype == np.int32
 
 
-def test_decoded_values(decoded, train_records):
+def test_decoded_values(decoded, record):
     for recs in decoded.values():
         for r in recs:
             ex = r.example
@@ -509,16 +534,16 @@ def test_decoded_values(decoded, train_records):
             np.testing.assert_allclose(np.linalg.norm(ins["quaternions"], axis=2), 1, atol=1e-5)
             assert ins["is_dynamic"].any()
     # the flows are raw uint16 tensors: the stored int64 values, cast
-    flat = tfr.parse_example(train_records[0])
-    ex0 = decoded["train"][0].example
+    flat = tfr.parse_example(record)
+    ex0 = decoded["validation"][0].example
     np.testing.assert_array_equal(ex0["forward_flow"].ravel(), flat["forward_flow"])
     np.testing.assert_array_equal(ex0["backward_flow"].ravel(), flat["backward_flow"])
 
 
-def test_pngs_match_independent_decoder(decoded, train_records):
+def test_pngs_match_independent_decoder(decoded, record):
     """cv2 path == a from-scratch PNG decoder (RGB order, 16-bit big-endian, gray -> (h,w,1))."""
-    flat = tfr.parse_example(train_records[1])
-    ex = decoded["train"][1].example
+    flat = tfr.parse_example(record)
+    ex = decoded["validation"][0].example
     for key in ("video", "segmentations", "depth", "normal", "object_coordinates"):
         for t in (0, 17):
             ref = py_png_decode(flat[key][t])
@@ -558,9 +583,9 @@ def _rays(scene):
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
-def test_kubric_scene_fields(scenes):
-    assert [s.scene_id for s in scenes] == ["500", "501", "900"]
-    assert [s.split for s in scenes] == ["train", "train", "validation"]
+def test_kubric_scene_fields(scenes, data_dir):
+    assert [s.scene_id for s in scenes] == ["900"]
+    assert [s.split for s in scenes] == ["validation"]
     for sc in scenes:
         assert isinstance(sc, KubricScene) and sc.num_frames == 24
         assert sc.rgb.shape == (S, H, W, 3) and sc.rgb.dtype == np.uint8
@@ -582,7 +607,7 @@ def test_kubric_scene_fields(scenes):
             assert ins.bboxes_3d.shape == (S, 8, 3) and isinstance(ins.is_dynamic, bool)
             assert isinstance(ins.asset_id, str) and ins.asset_id
             assert ins.extra["category_name"] in mf.TfdsExampleDecoder.from_dir(
-                DATA_DIR).class_names("instances/category")
+                data_dir).class_names("instances/category")
             assert ins.extra["visibility"].shape == (S,)
         json.dumps(sc.extra)  # carried into meta.json as is
         assert sc.extra["background"] == "synthetic_dome"
@@ -653,9 +678,9 @@ def _edited(data: bytes, drop=(), set_=None) -> bytes:
 
 @pytest.mark.parametrize("key", ["camera/positions", "depth", "instances/bboxes/ragged_row_lengths_0",
                                  "metadata/depth_range"])
-def test_missing_feature_named(tmp_path, train_records, decoder, key):
+def test_missing_feature_named(tmp_path, record, decoder, key):
     p = tmp_path / "movi_f-train.tfrecord-00000-of-00001"
-    fast_write_tfrecord(p, [train_records[0], _edited(train_records[1], drop=[key])])
+    fast_write_tfrecord(p, [record, _edited(record, drop=[key])])
     out = list(mf.iter_movi_f(p, decoder, split="train"))
     assert out[0].error is None
     err = out[1].error
@@ -664,9 +689,9 @@ def test_missing_feature_named(tmp_path, train_records, decoder, key):
     assert repr(key) in str(err) and "record 1" in str(err) and str(p) in str(err)
 
 
-def test_ragged_bboxes_and_collisions(train_records, decoder):
+def test_ragged_bboxes_and_collisions(record, decoder):
     flat_boxes = np.arange(5 * 4, dtype=np.float32).reshape(5, 4) / 20
-    data = _edited(train_records[0], set_={
+    data = _edited(record, set_={
         "instances/bboxes/ragged_flat_values": flat_boxes,
         "instances/bboxes/ragged_row_lengths_0": np.array([2, 0, 3, 0]),
         "instances/bbox_frames/ragged_flat_values": np.array([3, 4, 0, 1, 23]),
@@ -704,20 +729,20 @@ def test_ragged_bboxes_and_collisions(train_records, decoder):
     ("metadata/width", np.array([1.0]), "float_list"),
     ("video_bad", None, "not a decodable image"),
 ])
-def test_bad_values(train_records, decoder, key, value, why):
+def test_bad_values(record, decoder, key, value, why):
     if key == "video_bad":
-        ex = tfr.Example.FromString(train_records[0])
+        ex = tfr.Example.FromString(record)
         ex.features.feature["video"].bytes_list.value[3] = b"\x89PNG broken"
         data, key = ex.SerializeToString(), "video"
     else:
-        data = _edited(train_records[0], set_={key: value})
+        data = _edited(record, set_={key: value})
     with pytest.raises(mf.FeatureDecodeError, match=why) as ei:
         decoder(data)
     assert ei.value.feature == key
 
 
-def test_png_channel_and_dtype_checked(train_records, decoder):
-    ex = tfr.Example.FromString(train_records[0])
+def test_png_channel_and_dtype_checked(record, decoder):
+    ex = tfr.Example.FromString(record)
     d = ex.features.feature["depth"].bytes_list.value
     seg0 = ex.features.feature["segmentations"].bytes_list.value[0]
     d[0] = seg0  # an 8-bit PNG where 16-bit depth is declared
@@ -726,13 +751,13 @@ def test_png_channel_and_dtype_checked(train_records, decoder):
     assert ei.value.feature == "depth"
 
 
-def test_decoder_only_and_scene_consistency(train_records, decoded):
-    dec = mf.TfdsExampleDecoder.from_dir(DATA_DIR, only=["metadata", "camera"])
-    ex = dec(train_records[0])
+def test_decoder_only_and_scene_consistency(record, decoded, data_dir):
+    dec = mf.TfdsExampleDecoder.from_dir(data_dir, only=["metadata", "camera"])
+    ex = dec(record)
     assert set(ex) == {"metadata", "camera"}
     with pytest.raises(ValueError):
-        mf.TfdsExampleDecoder.from_dir(DATA_DIR, only=["nope"])
-    bad = dict(decoded["train"][0].example)
+        mf.TfdsExampleDecoder.from_dir(data_dir, only=["nope"])
+    bad = dict(decoded["validation"][0].example)
     bad["metadata"] = dict(bad["metadata"], num_instances=np.uint16(5))
     with pytest.raises(mf.FeatureDecodeError, match="num_instances"):
         mf.example_to_kubric_scene(bad, "train")

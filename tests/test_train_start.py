@@ -14,10 +14,9 @@ from train import distributed, start
 from train.run import main_plain
 from train.trainer import Trainer
 
-from .conftest import SHARED_REFERENCE
+from .conftest import state_dict_listing
 from .train_support import CONF, sample_shards
 
-DA3_TSV = SHARED_REFERENCE / "da3_giant_state_dict.tsv"
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +41,7 @@ def write_tiny_da3(path, drop=(), seed=0):
     / `gs_head` tensors and the depth head's ray branch), with the tiny model's shapes."""
     from safetensors.torch import save_file
 
-    da3_keys = [line.split("\t")[0] for line in DA3_TSV.read_text().splitlines()[1:]]
+    da3_keys = list(state_dict_listing("da3_giant_state_dict.tsv"))
     g = torch.Generator().manual_seed(seed)
     with torch.device("meta"):
         tiny = SM4RT.from_config("tiny")
