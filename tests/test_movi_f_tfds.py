@@ -1,9 +1,10 @@
 """The TFDS MOVi-F reader (pipeline/sources/tfrecord.py, pipeline/sources/movi_f.py).
 
 Runs on a genuine TFDS record (tests/fixtures/movi_f_tfds: the validation video 900 of the 128x128
-configuration, 24 frames, as released; conftest.write_movi_f_tfds writes it out) plus corrupted /
-hand-written TFRecords in tmp. Where two records are needed, the released record's frame is stored twice:
-TFRecord frames are independent, so the concatenation is the two-record file TensorFlow writes.
+configuration, 24 frames, as released; the movi_f_root fixture writes it out) plus corrupted /
+hand-written TFRecords in tmp. Where two records are needed, the released record's frame is stored
+twice (write_movi_f_tfds(copies=2)): TFRecord frames are independent, so the concatenation is the
+two-record file TensorFlow writes.
 """
 from __future__ import annotations
 
