@@ -38,51 +38,63 @@ from typing import Callable, Iterator
 import numpy as np
 
 from common import geometry as geo
+from common.cli import ConfigError, typed
 
 from .shards import Sample
 from .sources.base import SceneError, SceneFiltered
-from .windows import TrackScene, WindowOptions, build_window_sample, check_cameras, plan_windows
+from .windows import TrackScene, WindowPlan, build_window_sample, check_cameras, plan_windows
 
 
 @dataclass
-class ConsistencyOptions:
-    enabled: bool = True
-    tolerance: float = 0.03  # |reprojected z - stored z| / stored z that counts as agreement
-    min_agreement: float = 0.6  # fraction of overlapping pixels that must agree (occlusions, movers disagree)
-    min_overlap: int = 50  # fewer overlapping pixels: the pair is not judged
+class RigidCheckOptions:
+    """`dataset.rigid_check`: moving objects' frame-0 points carried by their motions must land on
+    later depth (readers with dense rigid motion: VKITTI2)."""
+
+    enabled: bool
+    tolerance: float  # |reprojected z - stored z| / stored z that counts as agreement
+    min_agreement: float  # fraction of overlapping pixels that must agree (occlusions, movers disagree)
+    min_overlap: int  # fewer overlapping pixels: not judged
+
+
+@dataclass
+class ConsistencyOptions(RigidCheckOptions):
+    """`dataset.consistency`: the multi-view check of depth and cameras (and the gravity guard)."""
+
     # A pair is far enough apart once its cameras moved this share of the first frame's median
     # depth, or turned this much: enough to expose a wrong pose convention, little enough to overlap.
-    min_baseline: float = 0.05
-    min_rotation_deg: float = 5.0
-    scene_anchors: int = 3  # per-scene pairs: anchors spread over the scene, each with its first moved frame
-    max_gravity_angle_deg: float = 30.0  # readers with a known world down: camera y within this of it
+    min_baseline: float
+    min_rotation_deg: float
+    scene_anchors: int  # per-scene pairs: anchors spread over the scene, each with its first moved frame
+    max_gravity_angle_deg: float  # readers with a known world down: camera y within this of it
 
 
 @dataclass
 class StaticOptions:
-    window: WindowOptions  # its resolution is conf/preprocess.yaml's: no default here
-    stride_range: tuple[int, int] | None = None  # None: window.frame_stride
-    consistency: ConsistencyOptions = field(default_factory=ConsistencyOptions)
-    rigid: ConsistencyOptions = field(default_factory=lambda: ConsistencyOptions(tolerance=0.05, min_agreement=0.8))
+    """A depth-and-camera reader's settings; values: conf/dataset/<name>.yaml and conf/preprocess.yaml
+    (`resolution`), their one place."""
+
+    window: WindowPlan  # window.frame_stride is stride_range[0] when a range is given
+    stride_range: tuple[int, int] | None  # None: window.frame_stride (from `window.frame_stride: [lo, hi]`)
+    consistency: ConsistencyOptions
+    rigid: RigidCheckOptions | None  # `rigid_check:`; None: the dataset has no dense rigid motion
 
     @classmethod
-    def from_config(cls, cfg: dict, **window_defaults) -> "StaticOptions":
-        """From a dataset config section with `resolution` merged in."""
-        window = WindowOptions.config_values(cfg)  # flat or under window:/filters:
-        # given in the config, else the reader's own (window_defaults); neither: WindowOptions' frame_stride
-        stride = {**window_defaults, **window}.get("frame_stride")
+    def from_config(cls, cfg: dict, where: str = "dataset") -> "StaticOptions":
+        """From a dataset config section with `resolution` merged in; a missing or unknown setting
+        is a ConfigError naming it and `where` (the YAML file)."""
+        window = WindowPlan.config_values(cfg)  # flat or under window:/filters:
+        stride = window.get("frame_stride")
         stride_range = None
         if isinstance(stride, (list, tuple)):
             if len(stride) != 2 or not all(isinstance(s, int) and s >= 1 for s in stride) or stride[0] > stride[1]:
-                raise ValueError(f"window.frame_stride must be an int or [lo, hi] with 1 <= lo <= hi, got {stride}")
+                raise ConfigError(f"window.frame_stride must be an int or [lo, hi] with 1 <= lo <= hi, got {stride}")
             stride_range = (int(stride[0]), int(stride[1]))
             window["frame_stride"] = stride_range[0]
-        rest = {k: v for k, v in cfg.items() if k not in WindowOptions.settings() | {"window", "filters"}}
-        opts = WindowOptions.from_config({**rest, "window": window}, **window_defaults)
-        return cls(window=opts, stride_range=stride_range,
-                   consistency=ConsistencyOptions(**(cfg.get("consistency") or {})),
-                   rigid=ConsistencyOptions(**{"tolerance": 0.05, "min_agreement": 0.8,
-                                                     **(cfg.get("rigid_check") or {})}))
+        plan = WindowPlan.from_config({"resolution": cfg.get("resolution"), "window": window}, where)
+        rigid = cfg.get("rigid_check")
+        return cls(window=plan, stride_range=stride_range,
+                   consistency=typed(ConsistencyOptions, cfg.get("consistency"), f"{where} consistency"),
+                   rigid=None if rigid is None else typed(RigidCheckOptions, rigid, f"{where} rigid_check"))
 
 
 # --------------------------------------------------------------------------- planning
@@ -277,7 +289,7 @@ def _checked_motion(rigid: Callable[[np.ndarray], RigidMotion | None], frames: n
         return None, exc
 
 
-def attach_rigid_motion(sample: Sample, motion: RigidMotion, opts: ConsistencyOptions) -> None:
+def attach_rigid_motion(sample: Sample, motion: RigidMotion, opts: RigidCheckOptions) -> None:
     """Turn a window sample built with the motions (`build_window_sample(motions=...)`, which moved
     them into the sample world) into a dense_rigid one (in place): the instance map, the meta and
     the check."""
@@ -291,7 +303,7 @@ def attach_rigid_motion(sample: Sample, motion: RigidMotion, opts: ConsistencyOp
     sample.meta["rigid_check"] = check_rigid(sample, opts)
 
 
-def check_rigid(sample: Sample, opts: ConsistencyOptions) -> dict:
+def check_rigid(sample: Sample, opts: RigidCheckOptions) -> dict:
     """Moving instances' frame-0 points, carried by their motion to the last frame, must land on its depth."""
     if not opts.enabled:
         return {"enabled": False}
@@ -327,6 +339,9 @@ def iter_static_samples(scene: TrackScene, opts: StaticOptions,
     the source world's gravity direction, where the dataset defines one (the gravity guard)."""
     if scene.load_tracks is not None:
         raise ValueError("iter_static_samples is for scenes without tracks; use windows.iter_window_samples")
+    if rigid is not None and opts.rigid is None:
+        raise ConfigError(f"{scene.dataset} gives dense rigid motion but its config has no rigid_check: section "
+                          f"(set it in conf/dataset/{scene.dataset}.yaml)")
     check_cameras(scene)
     plan = plan_strided_windows(scene.num_frames, opts, f"{scene.dataset}/{scene.split}/{scene.scene_id}")
     if not plan:

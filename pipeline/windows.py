@@ -38,6 +38,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from common import geometry as geo
+from common.cli import ConfigError, typed
 
 from .shards import Sample
 from .sources.base import SceneError, SceneFiltered, sanitise_key
@@ -48,42 +49,40 @@ from .sources.base import SceneError, SceneFiltered, sanitise_key
 
 @dataclass
 class AlignmentOptions:
-    mode: str = "check"  # check | fit | pose (see the module docstring)
-    max_rms_residual: float = 0.02  # fit residual, relative to the mean depth of the fitted points
-    max_rotation_deg: float = 1.0  # fitted vs stored first camera
-    max_translation: float = 0.02  # same, relative to the mean depth of the fitted points
-    min_points: int = 50  # fewer depth-backed frame-0 tracks: no fit, the stored camera is used
+    """`dataset.alignment` (values: conf/dataset/<name>.yaml, their one place)."""
+
+    mode: str  # check | fit | pose (see the module docstring)
+    max_rms_residual: float  # fit residual, relative to the mean depth of the fitted points
+    max_rotation_deg: float  # fitted vs stored first camera
+    max_translation: float  # same, relative to the mean depth of the fitted points
+    min_points: int  # fewer depth-backed frame-0 tracks: no fit, the stored camera is used
 
     def __post_init__(self):
         if self.mode not in ("check", "fit", "pose"):
-            raise ValueError(f"alignment.mode must be check, fit or pose, got {self.mode!r}")
+            raise ConfigError(f"alignment.mode must be check, fit or pose, got {self.mode!r}")
 
 
 def resolution(section: dict) -> dict:
     """The `resolution` a reader's factory merged into its dataset section (conf/preprocess.yaml's)."""
     res = section.get("resolution")
     if not isinstance(res, dict) or not {"long_side", "multiple"} <= set(res):
-        raise ValueError(f"the dataset section needs resolution.long_side and resolution.multiple "
-                         f"(conf/preprocess.yaml), got resolution={res!r}")
+        raise ConfigError(f"the dataset section needs resolution.long_side and resolution.multiple "
+                          f"(conf/preprocess.yaml), got resolution={res!r}")
     return res
 
 
 @dataclass
-class WindowOptions:
-    long_side: int  # conf/preprocess.yaml `resolution:` (its one place)
+class WindowPlan:
+    """How a scene is cut into windows and how large a sample is: every reader's settings (a reader
+    without tracks, static_windows.py, has only these). Values: conf/dataset/<name>.yaml and
+    conf/preprocess.yaml (`resolution`), their one place; no defaults here."""
+
+    long_side: int  # conf/preprocess.yaml `resolution:`
     multiple: int
-    window_length: int | None = 48  # frames per window; None = the whole scene in one window
-    window_stride: int | None = None  # source frames between window starts; None = no overlap
-    frame_stride: int = 1  # source frames between consecutive frames of a window
-    min_window_frames: int = 2  # a scene shorter than one window gives one short window of at least this
-    min_valid_points: int = 0  # keep windows with MORE than this many selected tracks
-    min_track_length: int = 1  # frames of the window a track must be observed in
-    min_motion: float = 0.0  # least fraction of selected tracks that move (0 = off)
-    motion_threshold: float = 0.01  # a track moves if its max displacement / mean track distance exceeds this
-    max_tracks: int | None = None  # cap on stored tracks per window (evenly spaced subset); None = all
-    max_reprojection_px: float = 2.0  # median |stored 2D - projected 3D| at frame 0, where 2D is given
-    density_level: str = "window"  # where min_valid_points counts: "scene" (the paper) or "window"
-    alignment: AlignmentOptions = field(default_factory=AlignmentOptions)
+    window_length: int | None  # frames per window; None = the whole scene in one window
+    window_stride: int | None  # source frames between window starts; None = no overlap
+    frame_stride: int  # source frames between consecutive frames of a window
+    min_window_frames: int  # a scene shorter than one window gives one short window of at least this
 
     @classmethod
     def settings(cls) -> set[str]:
@@ -104,37 +103,54 @@ class WindowOptions:
         spellings.append(("", {k: v for k, v in cfg.items() if k in names}))
         for prefix, section in spellings:
             if not isinstance(section, dict):
-                raise ValueError(f"dataset.{prefix[:-1]} must be a mapping of settings, got {section!r}")
+                raise ConfigError(f"dataset.{prefix[:-1]} must be a mapping of settings, got {section!r}")
             unknown = set(section) - names
             if unknown:
-                raise ValueError(f"unknown window/filter settings {sorted(prefix + k for k in unknown)}; "
-                                 f"known: {sorted(names)} (flat, or under window:/filters:)")
+                raise ConfigError(f"unknown window/filter settings {sorted(prefix + k for k in unknown)}; "
+                                  f"known: {sorted(names)} (flat, or under window:/filters:)")
             for key, value in section.items():
                 if key in values and values[key] != value:
-                    raise ValueError(f"dataset.{where[key]}{key}={values[key]!r} and dataset.{prefix}{key}={value!r} "
-                                     "disagree; give the setting once")
+                    raise ConfigError(f"dataset.{where[key]}{key}={values[key]!r} and dataset.{prefix}{key}={value!r} "
+                                      "disagree; give the setting once")
                 values[key], where[key] = value, prefix
         return values
 
     @classmethod
-    def from_config(cls, cfg: dict, **defaults) -> "WindowOptions":
-        """From a dataset config section with `resolution` merged in (as the readers' factories do)."""
+    def from_config(cls, cfg: dict, where: str = "dataset"):
+        """From a dataset config section with `resolution` merged in (as the readers' factories do);
+        a missing or unknown setting is a ConfigError naming it and `where` (the YAML file)."""
         res = resolution(cfg)
-        values = {k: v for k, v in defaults.items() if k != "alignment"}
-        values.update(cls.config_values(cfg))
-        align = {**(defaults.get("alignment") or {}), **(cfg.get("alignment") or {})}
-        values["alignment"] = AlignmentOptions(**align)
-        return cls(long_side=res["long_side"], multiple=res["multiple"], **values)
+        values = {"long_side": res["long_side"], "multiple": res["multiple"], **cls.config_values(cfg)}
+        if "alignment" in {f.name for f in fields(cls)}:
+            values["alignment"] = typed(AlignmentOptions, cfg.get("alignment"), f"{where} alignment")
+        return typed(cls, values, where)
 
     def __post_init__(self):
+        if self.frame_stride < 1 or (self.window_length is not None and self.window_length < 1):
+            raise ConfigError("frame_stride and window_length must be positive")
+        if self.window_stride is not None and self.window_stride < 1:
+            raise ConfigError("window_stride must be positive")
+
+
+@dataclass
+class WindowOptions(WindowPlan):
+    """A tracked reader's windows: the plan, the track filters and the first-frame alignment."""
+
+    min_valid_points: int  # keep windows with MORE than this many selected tracks
+    min_track_length: int  # frames of the window a track must be observed in
+    min_motion: float  # least fraction of selected tracks that move (0 = off)
+    motion_threshold: float  # a track moves if its max displacement / mean track distance exceeds this
+    max_tracks: int | None  # cap on stored tracks per window (evenly spaced subset); None = all
+    max_reprojection_px: float  # median |stored 2D - projected 3D| at frame 0, where 2D is given
+    density_level: str  # where min_valid_points counts: "scene" (the paper) or "window"
+    alignment: AlignmentOptions
+
+    def __post_init__(self):
+        super().__post_init__()
         if isinstance(self.alignment, dict):
             self.alignment = AlignmentOptions(**self.alignment)
-        if self.frame_stride < 1 or (self.window_length is not None and self.window_length < 1):
-            raise ValueError("frame_stride and window_length must be positive")
-        if self.window_stride is not None and self.window_stride < 1:
-            raise ValueError("window_stride must be positive")
         if self.density_level not in ("scene", "window"):
-            raise ValueError(f"density_level must be scene or window, got {self.density_level!r}")
+            raise ConfigError(f"density_level must be scene or window, got {self.density_level!r}")
 
 
 # --------------------------------------------------------------------------- what a reader provides
@@ -180,7 +196,7 @@ class TrackScene:
 # --------------------------------------------------------------------------- planning
 
 
-def plan_windows(num_frames: int, opts: WindowOptions) -> list[np.ndarray]:
+def plan_windows(num_frames: int, opts: WindowPlan) -> list[np.ndarray]:
     """Source frame indices of each window, in order."""
     step = opts.frame_stride
     available = (num_frames - 1) // step + 1 if num_frames > 0 else 0
@@ -377,7 +393,7 @@ def _window_tracks(tracks: TrackWindow, idx: np.ndarray, world_to_cam0: np.ndarr
     return {"track_uv": uv, "track_xyz": xyz / scale, "track_valid": valid, "track_vis": vis}
 
 
-def build_window_sample(scene: TrackScene, frames: np.ndarray, opts: WindowOptions,
+def build_window_sample(scene: TrackScene, frames: np.ndarray, opts: WindowPlan,
                         tracks: TrackWindow | None, selection: _Selection | None, window_index: int,
                         motions: np.ndarray | None = None) -> Sample:
     """One window's sample. `motions`: (S,K+1,4,4) rigid motions in the source world, returned in
@@ -395,7 +411,9 @@ def build_window_sample(scene: TrackScene, frames: np.ndarray, opts: WindowOptio
 
     # Tracks kept by the selection (and the optional cap), still in the source world.
     idx = _evenly(selection.keep, opts.max_tracks) if selection is not None else np.zeros(0, np.int64)
-    world_to_cam0, alignment = _window_anchor(tracks, idx, depth_src, k_src, c2w_src, opts.alignment)
+    # a reader without tracks has a WindowPlan only: no track filters, nothing to align
+    world_to_cam0, alignment = _window_anchor(tracks, idx, depth_src, k_src, c2w_src,
+                                              opts.alignment if tracks is not None else None)
     dst_hw = geo.target_size(*src_hw, opts.long_side, opts.multiple)
     pixel_map = geo.resize_map(src_hw, dst_hw)
     intrinsics = np.stack([pixel_map.apply_to_intrinsics(k) for k in k_src])
@@ -430,7 +448,7 @@ def build_window_sample(scene: TrackScene, frames: np.ndarray, opts: WindowOptio
                   cam2world=world.cam2world, tracks=sample_tracks, instance_se3=world.instance_se3)
 
 
-def _window_meta(scene: TrackScene, frames: np.ndarray, opts: WindowOptions, window_index: int,
+def _window_meta(scene: TrackScene, frames: np.ndarray, opts: WindowPlan, window_index: int,
                  world: geo.SampleWorld, scale_source: str, depth_kind: str, pixel_map: geo.PixelMap,
                  alignment: dict, tracked: bool) -> dict:
     src_hw = scene.source_hw

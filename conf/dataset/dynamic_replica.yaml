@@ -13,6 +13,8 @@ min_track_length: 2
 min_motion: 0.0
 motion_threshold: 0.01
 max_tracks: 20000             # ~23k mesh vertices per sequence
+max_reprojection_px: 2.0      # stored 2D tracks vs the 3D tracks projected with the stored camera (median, frame 0)
+density_level: window         # min_valid_points counted per window (scene: per scene, see stereo4d.yaml)
 alignment:
   mode: check
   max_rms_residual: 0.02

@@ -22,6 +22,17 @@ window_length: 48
 window_stride: null
 frame_stride: 1
 min_window_frames: 12
-min_valid_points: 0            # recordings carry no tracks: the density and motion filters do not apply
+min_valid_points: 0            # recordings carry no tracks: the filters below and the alignment thresholds
+                               # do not apply (the window code still records them in each sample's meta)
+min_track_length: 1
+min_motion: 0.0
+motion_threshold: 0.01
+max_tracks: null
+max_reprojection_px: 2.0
+density_level: window
 alignment:
   mode: pose                     # the recorded poses are used as they are
+  max_rms_residual: 0.02         # the thresholds apply with mode check | fit (frame-0 tracks fitted onto depth)
+  max_rotation_deg: 1.0
+  max_translation: 0.02
+  min_points: 50

@@ -14,6 +14,7 @@ min_motion: 0.0
 motion_threshold: 0.01
 max_tracks: 20000             # PointOdyssey has up to ~10^5 tracks; bounds a sample's size
 max_reprojection_px: 2.0      # trajs_2d vs trajs_3d projected with the stored camera (median, frame 0)
+density_level: window         # min_valid_points counted per window (scene: per scene, see stereo4d.yaml)
 alignment:                      # frame-0 tracks fitted onto frame-0 depth, checked against the stored camera
   mode: check
   max_rms_residual: 0.02

@@ -22,5 +22,10 @@ min_track_length: 2           # frames a track must be observed in (of the clip 
 min_motion: 0.0               # least fraction of tracks moving more than motion_threshold (0 = off)
 motion_threshold: 0.01        # of the mean track distance
 max_tracks: null              # cap on stored tracks per sample (evenly spaced); null = all
+max_reprojection_px: 2.0      # stored 2D tracks vs 3D tracks projected (median, frame 0); Stereo4D stores no 2D tracks
 alignment:
   mode: pose                    # no dense depth: the released camera2world is used as is
+  max_rms_residual: 0.02         # the thresholds apply with mode check | fit (frame-0 tracks fitted onto depth)
+  max_rotation_deg: 1.0
+  max_translation: 0.02
+  min_points: 50

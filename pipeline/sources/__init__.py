@@ -5,14 +5,13 @@ Every reader is a `"module:Class"` string: the built-in ones in `READERS`, one o
 `dataset.source_class=package.module:ClassName`; both are built by `build_reader`. A class must
 provide `name`, `list_scenes()` and `convert(ref)`, and is built one of two ways:
 
-* its constructor is typed, `(root, options: <X>Options, ..., keyword=default, ...)`: each
+* its constructor is typed, `(root, options: <X>Options, ..., *, setting, ...)`: each
   parameter annotated with a class that has `from_config` (KubricOptions, WindowOptions,
-  StaticOptions, McapOptions, RecordingOptions, RosbagOptions) is built from the dataset section (with `resolution` merged in),
-  every other parameter is taken from the `dataset.<parameter>` of the same name when given. The
-  constructor's keyword defaults are the reader's defaults (the only place in code that holds
-  them); a reader's own defaults for the shared window settings (Stereo4D's paper filter) are its
-  class attribute `window_defaults`. A dataset key that no part reads is an error naming the key
-  and the valid ones;
+  StaticOptions, McapOptions, RecordingOptions, RosbagOptions) is built from the dataset section
+  (with `resolution` merged in), every other parameter is the `dataset.<parameter>` of the same
+  name. Values live in conf/dataset/<name>.yaml and conf/preprocess.yaml only: the built-in
+  readers' options and constructors declare no defaults, so a setting the YAML lacks is a
+  ConfigError naming the key and the file, and so is a dataset key that no part reads;
 * otherwise (no options parameter): `ClassName(cfg)` with the whole job config, which it reads itself.
 """
 from __future__ import annotations
@@ -20,6 +19,8 @@ from __future__ import annotations
 import importlib
 import inspect
 import typing
+
+from common.cli import ConfigError
 
 READERS = {
     "kubric": "pipeline.sources.kubric:KubricSource",
@@ -106,25 +107,31 @@ def build_reader(spec: str, cfg: dict):
     ds = cfg["dataset"]
     gone = sorted(REMOVED_KEYS.keys() & ds.keys())
     if gone:
-        raise ValueError(REMOVED_KEYS[gone[0]])
+        raise ConfigError(REMOVED_KEYS[gone[0]])
+    where = yaml_name(ds.get("name"))
     section = {**ds, "resolution": cfg["resolution"]}
     args, valid = {}, set(JOB_KEYS)
     for p in inspect.signature(cls).parameters.values():
         if p.name in options:
-            args[p.name] = _options(options[p.name], section, getattr(cls, "window_defaults", {}))
+            args[p.name] = options[p.name].from_config(section, where)
             valid |= config_keys(options[p.name])
             continue
         valid.add(p.name)
         if p.name in ds:
             args[p.name] = ds[p.name]
         elif p.default is inspect.Parameter.empty:
-            raise ValueError(f"dataset.{p.name} is required by {spec}")
+            raise ConfigError(f"{where}: missing key dataset.{p.name} ({spec} needs it; set it in the YAML)")
     unknown = sorted(set(ds) - valid)
     if unknown:
-        raise ValueError(f"unknown key{'s' if len(unknown) > 1 else ''} "
-                         f"{', '.join('dataset.' + k for k in unknown)} for dataset {ds.get('name')!r} "
-                         f"({spec}); valid keys: {', '.join(sorted(valid))}")
+        raise ConfigError(f"unknown key{'s' if len(unknown) > 1 else ''} "
+                          f"{', '.join('dataset.' + k for k in unknown)} for dataset {ds.get('name')!r} "
+                          f"({spec}, {where}); valid keys: {', '.join(sorted(valid))}")
     return cls(**args)
+
+
+def yaml_name(name) -> str:
+    """Where a dataset's settings live, for error messages: conf/dataset/<name>.yaml."""
+    return f"conf/dataset/{name}.yaml"
 
 
 def option_parameters(cls: type) -> dict[str, type]:
@@ -136,25 +143,18 @@ def option_parameters(cls: type) -> dict[str, type]:
     return {name: t for name, t in hints.items() if isinstance(t, type) and hasattr(t, "from_config")}
 
 
-def _options(options: type, section: dict, window_defaults: dict):
-    from ..static_windows import StaticOptions
-    from ..windows import WindowOptions
-
-    if issubclass(options, (WindowOptions, StaticOptions)):
-        return options.from_config(section, **window_defaults)
-    return options.from_config(section)
-
-
 def config_keys(options: type) -> set[str]:
     """The dataset keys an options class's `from_config` reads."""
     from ..static_windows import StaticOptions
-    from ..windows import WindowOptions
+    from ..windows import WindowOptions, WindowPlan
     from .kubric import KubricOptions
 
     if issubclass(options, WindowOptions):
-        return WindowOptions.settings() | {"window", "filters", "alignment"}
+        return config_keys(WindowPlan) | WindowOptions.settings() | {"alignment"}
+    if issubclass(options, WindowPlan):
+        return options.settings() | {"window", "filters"}
     if issubclass(options, StaticOptions):
-        return config_keys(WindowOptions) | {"consistency", "rigid_check"}
+        return config_keys(WindowPlan) | {"consistency", "rigid_check"}
     if issubclass(options, KubricOptions):
         return {"alignment"}  # its fields are alignment.<name> (and resolution, outside the dataset)
     return set(options.config_keys())

@@ -124,10 +124,9 @@ class ARKitScenesSource:
 
     name = "arkitscenes"
 
-    def __init__(self, root: str | Path, options: StaticOptions, layout: str = "raw",
-                 splits: list[str] | None = None, pose_sync: str = "interpolate",
-                 pose_tolerance_frames: float = 0.5, max_pose_gap_s: float = 0.5,
-                 sky_from: str = "poses", default_sky: str | None = None):
+    def __init__(self, root: str | Path, options: StaticOptions, *, layout: str, splits: list[str] | None,
+                 pose_sync: str, pose_tolerance_frames: float, max_pose_gap_s: float, sky_from: str,
+                 default_sky: str | None):
         if layout not in ("raw", "preprocessed"):
             raise ValueError(f"dataset.layout must be raw or preprocessed, got {layout!r}")
         if pose_sync not in POSE_SYNC:

@@ -114,7 +114,7 @@ class DynamicReplicaSource:
 
     name = "dynamic_replica"
 
-    def __init__(self, root: str | Path, options: WindowOptions, splits: list[str] | None = None):
+    def __init__(self, root: str | Path, options: WindowOptions, *, splits: list[str] | None):
         self.root = Path(root)
         self.options = options
         self.splits = splits

@@ -49,8 +49,8 @@ class HypersimSource:
 
     name = "hypersim"
 
-    def __init__(self, root: str | Path, options: StaticOptions, layout: str = "preprocessed",
-                 splits: list[str] | None = None, depth_kind: str = "planar", rgb: str = "tonemap"):
+    def __init__(self, root: str | Path, options: StaticOptions, *, layout: str, splits: list[str] | None,
+                 depth_kind: str, rgb: str):
         if layout not in ("raw", "preprocessed"):
             raise ValueError(f"dataset.layout must be raw or preprocessed, got {layout!r}")
         if depth_kind not in ("planar", "ray"):

@@ -24,6 +24,7 @@ from typing import Iterator
 import numpy as np
 
 from common import geometry as geo
+from common.cli import typed
 from common.image_files import ImageReadError, read_image, read_palette_png, read_tiff
 
 from ..shards import Sample
@@ -42,22 +43,24 @@ UNIT_BOX = np.array(list(product((-0.5, 0.5), repeat=3)))  # corner order of bbo
 
 @dataclass
 class KubricOptions:
-    long_side: int  # conf/preprocess.yaml `resolution:` (its one place)
+    """The sample size and the alignment checks (values: conf/preprocess.yaml `resolution:` and
+    conf/dataset/kubric.yaml / movi_f.yaml `alignment:`, their one place)."""
+
+    long_side: int
     multiple: int
-    max_rms_residual: float = 2e-3  # relative to the mean depth of the fitted points
-    max_rotation_deg: float = 0.5  # fitted vs metadata camera
-    max_translation: float = 2e-3  # relative to the mean depth of the fitted points
-    max_bbox_error: float = 1e-2  # instance poses vs bboxes_3d, relative to the box size
-    min_alignment_points: int = 50
+    max_rms_residual: float  # relative to the mean depth of the fitted points
+    max_rotation_deg: float  # fitted vs metadata camera
+    max_translation: float  # relative to the mean depth of the fitted points
+    max_bbox_error: float  # instance poses vs bboxes_3d, relative to the box size
+    min_alignment_points: int
 
     @classmethod
-    def from_config(cls, cfg) -> "KubricOptions":
+    def from_config(cls, cfg, where: str = "dataset") -> "KubricOptions":
+        """From a dataset section with `resolution` merged in; its fields are `alignment.<name>`."""
         from ..windows import resolution
 
-        res, align = resolution(cfg), cfg.get("alignment") or {}
-        return cls(long_side=res["long_side"], multiple=res["multiple"],
-                   **{k: align[k] for k in ("max_rms_residual", "max_rotation_deg", "max_translation",
-                                            "max_bbox_error", "min_alignment_points") if k in align})
+        res, align = resolution(cfg), dict(cfg.get("alignment") or {})
+        return typed(cls, {**align, "long_side": res["long_side"], "multiple": res["multiple"]}, f"{where} alignment")
 
 
 # --------------------------------------------------------------------------- listing and reading
@@ -280,7 +283,7 @@ class KubricSource:
 
     name = "kubric"
 
-    def __init__(self, root: str | Path, options: KubricOptions, splits: list[str] | None = None):
+    def __init__(self, root: str | Path, options: KubricOptions, *, splits: list[str] | None):
         self.root = Path(root)
         self.options = options
         self.splits = splits

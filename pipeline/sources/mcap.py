@@ -36,7 +36,7 @@ from ..shards import Sample
 from ..windows import WindowOptions, iter_window_samples
 from .base import SceneError, SceneRef, sanitise_key
 from .calibration import Calibration
-from .recording import Frame, RecordingData, RecordingOptions, decode_raw_image, recording_scene
+from .recording import Frame, RecordingData, RecordingOptions, decode_raw_image, recording_scene, topic_settings
 from .tf_tree import TfTree, pose_matrix
 from .time_chunks import DEPTH_MARGIN_NS, TF_MARGIN_NS, chunk_refs, in_chunk, parse_location, plan_chunks
 
@@ -44,21 +44,22 @@ from .time_chunks import DEPTH_MARGIN_NS, TF_MARGIN_NS, chunk_refs, in_chunk, pa
 
 @dataclass
 class McapOptions:
-    image_topic: str = "/camera/image"
-    calibration_topic: str = "/camera/calibration"
-    pose_topic: str = "/tf"
-    static_pose_topic: str | None = "/tf_static"
-    depth_topic: str | None = None
+    """`dataset.topics.<name>` (values: conf/dataset/mcap.yaml, their one place)."""
+
+    image_topic: str
+    calibration_topic: str
+    pose_topic: str
+    static_pose_topic: str | None
+    depth_topic: str | None
 
     @classmethod
     def config_keys(cls) -> set[str]:
-        """The dataset keys `from_config` reads: `topics.<name>` and the flat settings."""
-        return {"topics"} | {f.name for f in fields(cls) if not f.name.endswith("_topic")}
+        """The dataset keys `from_config` reads: `topics.<name>`."""
+        return {"topics"}
 
     @classmethod
-    def from_config(cls, ds: dict) -> "McapOptions":
-        topics = ds.get("topics") or {}
-        return cls(**{f"{k}_topic": v for k, v in topics.items()})
+    def from_config(cls, ds: dict, where: str = "dataset") -> "McapOptions":
+        return cls(**topic_settings(ds, [f.name[: -len("_topic")] for f in fields(cls)], where))
 
 
 # --------------------------------------------------------------------------- decoding
@@ -173,10 +174,9 @@ class McapSource:
     """`dataset=mcap`."""
 
     name = "mcap"
-    window_defaults = {"alignment": {"mode": "pose"}}  # the recorded poses are used as they are
 
     def __init__(self, root: str | Path, options: WindowOptions, mcap_options: McapOptions,
-                 recording: RecordingOptions, splits: list[str] | None = None):
+                 recording: RecordingOptions, *, splits: list[str] | None):
         self.root = Path(root)
         self.options = options
         self.mcap = mcap_options

@@ -329,8 +329,8 @@ class MoviFSource:
 
     name = "movi_f"
 
-    def __init__(self, root, options: KubricOptions, config: str | None = None, version: str | None = None,
-                 splits: Sequence[str] | None = None):
+    def __init__(self, root, options: KubricOptions, *, config: str | None, version: str | None,
+                 splits: Sequence[str] | None):
         self.root, self.options, self.config, self.version = root, options, config, version
         self.splits = splits
         self._decoder = None

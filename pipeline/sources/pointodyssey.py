@@ -78,8 +78,8 @@ class PointOdysseySource:
 
     name = "pointodyssey"
 
-    def __init__(self, root: str | Path, options: WindowOptions, splits: list[str] | None = None,
-                 skip_prefixes=()):
+    def __init__(self, root: str | Path, options: WindowOptions, *, splits: list[str] | None,
+                 skip_prefixes: list[str] | None):
         self.root = Path(root)
         self.options = options
         self.splits = splits

@@ -29,12 +29,13 @@ undistortion), time_chunks.py (the chunks and their margins).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Callable
 
 import numpy as np
 
 from common import geometry as geo
+from common.cli import ConfigError, typed
 
 from ..windows import TrackScene
 from .base import SceneError, SceneFiltered
@@ -48,36 +49,45 @@ BODY_FROM_OPTICAL = geo.se3(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -
 
 @dataclass
 class RecordingOptions:
-    """Settings shared by the recording readers (`dataset.*`)."""
+    """Settings shared by the recording readers (`dataset.*`; values: conf/dataset/mcap.yaml and
+    rosbag.yaml, their one place)."""
 
-    world_frame: str | None = None  # None: the root of the camera's transform tree
-    camera_frame: str | None = None  # None: the images' frame id (then the calibration's)
-    camera_axes: str = "optical"  # optical (REP 105, sensor_msgs / Foxglove) | body (REP 103)
-    sync_tolerance_ms: float = 20.0
-    depth_scale: float = 0.001  # 16-bit depth units -> metres (millimetres)
-    undistort: bool = False
-    chunk_windows: int | None = 1  # windows per chunk (one job scene); None: a recording is one scene
-    default_split: str = "train"
-
-    KEYS = ("world_frame", "camera_frame", "camera_axes", "sync_tolerance_ms", "depth_scale", "undistort",
-            "chunk_windows", "default_split")
+    world_frame: str | None  # None: the root of the camera's transform tree
+    camera_frame: str | None  # None: the images' frame id (then the calibration's)
+    camera_axes: str  # optical (REP 105, sensor_msgs / Foxglove) | body (REP 103)
+    sync_tolerance_ms: float
+    depth_scale: float  # 16-bit depth units -> metres
+    undistort: bool
+    chunk_windows: int | None  # windows per chunk (one job scene); None: a recording is one scene
+    default_split: str
 
     @classmethod
     def config_keys(cls) -> set[str]:
         """The dataset keys `from_config` reads."""
-        return set(cls.KEYS)
+        return {f.name for f in fields(cls)}
 
     @classmethod
-    def from_config(cls, ds: dict) -> "RecordingOptions":
-        return cls(**{k: ds[k] for k in cls.KEYS if k in ds})
+    def from_config(cls, ds: dict, where: str = "dataset") -> "RecordingOptions":
+        return typed(cls, {k: ds[k] for k in cls.config_keys() if k in ds}, where)
 
     def __post_init__(self):
         if self.camera_axes not in ("optical", "body"):
-            raise ValueError(f"camera_axes must be optical or body, got {self.camera_axes!r}")
+            raise ConfigError(f"camera_axes must be optical or body, got {self.camera_axes!r}")
 
     @property
     def tol_ns(self) -> int:
         return int(round(self.sync_tolerance_ms * 1e6))
+
+
+def topic_settings(ds: dict, roles: list[str], where: str) -> dict:
+    """`dataset.topics.<role>` as `<role>_topic` values: every role given (null: none / discovered),
+    no other; else a ConfigError naming the keys and `where` (the YAML file)."""
+    topics = dict(ds.get("topics") or {})
+    unknown, missing = sorted(set(topics) - set(roles)), [r for r in roles if r not in topics]
+    if unknown or missing:
+        raise ConfigError(f"{where}: dataset.topics needs exactly {', '.join(roles)}; "
+                          f"unknown {unknown or 'none'}, missing {missing or 'none'}")
+    return {f"{role}_topic": topics[role] for role in roles}
 
 
 # --------------------------------------------------------------------------- decoding helpers

@@ -22,13 +22,14 @@ from typing import Iterator
 
 import numpy as np
 
+from common.cli import ConfigError
 from common.image_files import decode_image
 
 from ..shards import Sample
 from ..windows import WindowOptions, iter_window_samples
 from .base import SceneError, SceneRef, sanitise_key
 from .calibration import Calibration
-from .recording import Frame, RecordingData, RecordingOptions, decode_raw_image, recording_scene
+from .recording import Frame, RecordingData, RecordingOptions, decode_raw_image, recording_scene, topic_settings
 from .tf_tree import TfTree, pose_matrix
 from .time_chunks import DEPTH_MARGIN_NS, TF_MARGIN_NS, chunk_refs, in_chunk, parse_location, plan_chunks
 
@@ -41,12 +42,16 @@ BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
 @dataclass
 class RosbagOptions:
-    image_topic: str | None = None  # None: discovered
-    camera_info_topic: str | None = None
-    depth_topic: str | None = None  # None: discovered (the one depth topic, if any); "none": no depth
-    pose_topic: str | None = None  # None: the TF tree (/tf, /tf_static), else the one pose topic
-    tf_topics: tuple = ("/tf", "/tf_static")
-    pose_frame: str | None = None
+    """`dataset.topics.<name>`, `tf_topics`, `pose_frame` (values: conf/dataset/rosbag.yaml, their one place)."""
+
+    image_topic: str | None  # None: discovered
+    camera_info_topic: str | None
+    depth_topic: str | None  # None: discovered (the one depth topic, if any); "none": no depth
+    pose_topic: str | None  # None: the TF tree (tf_topics), else the one pose topic
+    tf_topics: tuple
+    pose_frame: str | None
+
+    TOPICS = ("image", "camera_info", "depth", "pose")
 
     @classmethod
     def config_keys(cls) -> set[str]:
@@ -54,17 +59,14 @@ class RosbagOptions:
         return {"topics", "tf_topics", "pose_frame"}
 
     @classmethod
-    def from_config(cls, ds: dict) -> "RosbagOptions":
-        topics = ds.get("topics") or {}
-        values = {f"{k}_topic": v for k, v in topics.items() if k in ("image", "camera_info", "depth", "pose")}
-        unknown = set(topics) - {"image", "camera_info", "depth", "pose"}
-        if unknown:
-            raise ValueError(f"unknown dataset.topics {sorted(unknown)}; known: image, camera_info, depth, pose")
-        if ds.get("tf_topics") is not None:
-            values["tf_topics"] = tuple(ds["tf_topics"])
-        if ds.get("pose_frame"):
-            values["pose_frame"] = ds["pose_frame"]
-        return cls(**values)
+    def from_config(cls, ds: dict, where: str = "dataset") -> "RosbagOptions":
+        values = topic_settings(ds, list(cls.TOPICS), where)
+        for key in ("tf_topics", "pose_frame"):
+            if key not in ds:
+                raise ConfigError(f"{where}: missing key dataset.{key} (set it in the YAML under conf/)")
+        if not isinstance(ds["tf_topics"], (list, tuple)):
+            raise ConfigError(f"{where}: dataset.tf_topics must be a list of topics ([] for none), got {ds['tf_topics']!r}")
+        return cls(**values, tf_topics=tuple(ds["tf_topics"]), pose_frame=ds["pose_frame"] or None)
 
 
 def _stamp(header) -> int:
@@ -218,10 +220,9 @@ class RosbagSource:
     """`dataset=rosbag`."""
 
     name = "rosbag"
-    window_defaults = {"alignment": {"mode": "pose"}}  # the recorded poses are used as they are
 
     def __init__(self, root: str | Path, options: WindowOptions, recording: RecordingOptions,
-                 rosbag_options: RosbagOptions, splits: list[str] | None = None):
+                 rosbag_options: RosbagOptions, *, splits: list[str] | None):
         self.root = Path(root)
         self.options = options
         self.rec = recording

@@ -74,10 +74,9 @@ class ScanNetppSource:
 
     name = "scannetpp"
 
-    def __init__(self, root: str | Path, options: StaticOptions, layout: str = "auto",
-                 splits: list[str] | None = None, streams=("dslr", "iphone"), colmap_half_pixel: bool = True,
-                 dslr_cameras: str = "colmap", dslr_lists=LISTS, mesh_near: float = 0.05, mesh_far: float = 20.0,
-                 iphone_poses: str = "colmap", iphone_pose_check_deg: float = 5.0):
+    def __init__(self, root: str | Path, options: StaticOptions, *, layout: str, splits: list[str] | None,
+                 streams: list[str], colmap_half_pixel: bool, dslr_cameras: str, dslr_lists: list[str],
+                 mesh_near: float, mesh_far: float, iphone_poses: str, iphone_pose_check_deg: float):
         for key, value, choices in (("layout", layout, LAYOUTS), ("dslr_cameras", dslr_cameras, CAMERA_SOURCES),
                                     ("iphone_poses", iphone_poses, POSE_SOURCES)):
             if value not in choices:

@@ -87,12 +87,9 @@ class Stereo4DSource:
     """`dataset=stereo4d`."""
 
     name = "stereo4d"
-    # Paper §4.2: keep scenes with more than 10K valid points (counted per scene); no dense depth, so
-    # the released camera2world is used as is.
-    window_defaults = {"min_valid_points": 10000, "density_level": "scene", "alignment": {"mode": "pose"}}
 
-    def __init__(self, root: str | Path, options: WindowOptions, splits: list[str] | None = None,
-                 hfov_deg: float = 60.0, default_split: str = "train"):
+    def __init__(self, root: str | Path, options: WindowOptions, *, splits: list[str] | None, hfov_deg: float,
+                 default_split: str):
         self.root = Path(root)
         self.options = options
         self.splits = splits

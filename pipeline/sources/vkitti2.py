@@ -110,9 +110,9 @@ class VKitti2Source:
 
     name = "vkitti2"
 
-    def __init__(self, root: str | Path, options: StaticOptions, layout: str = "raw", split: str = "train",
-                 splits: list[str] | None = None, cameras=(0, 1), variations: list[str] | None = None,
-                 rigid_motion: str = "auto", max_depth_m: float = 655.0):
+    def __init__(self, root: str | Path, options: StaticOptions, *, layout: str, split: str,
+                 splits: list[str] | None, cameras: list[int], variations: list[str] | None, rigid_motion: str,
+                 max_depth_m: float):
         if layout not in ("raw", "preprocessed"):
             raise ValueError(f"dataset.layout must be raw or preprocessed, got {layout!r}")
         if rigid_motion not in ("auto", "off", "require"):

@@ -148,8 +148,8 @@ class WaymoSource:
 
     name = "waymo"
 
-    def __init__(self, root: str | Path, options: StaticOptions, layout: str = "auto",
-                 splits: list[str] | None = None, cameras=(1, 2, 3, 4, 5), pose_axes: str = "opencv"):
+    def __init__(self, root: str | Path, options: StaticOptions, *, layout: str, splits: list[str] | None,
+                 cameras: list[int], pose_axes: str):
         if layout not in LAYOUTS:
             raise ValueError(f"dataset.layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
         if pose_axes not in ("opencv", "waymo"):
