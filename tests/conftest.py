@@ -59,14 +59,15 @@ RESOLUTION = PREPROCESS["resolution"]  # the window options built directly in te
 
 
 def job_config(root, out, **overrides) -> dict:
-    """The plain-dict job config (as pipeline.preprocess resolves it) for small test scenes."""
+    """The plain-dict job config (as pipeline.preprocess resolves it) for small test scenes: the
+    dataset section is conf/dataset/kubric.yaml's (`dataset_section`), the job's settings small."""
     cfg = {
         "output_dir": str(out), "num_workers": 0, "limit": None, "progress": False,
         "resolution": {"long_side": SIZE, "multiple": 14},
         "shard": {"max_samples": 2, "jpeg_quality": 95},
         # conf/preprocess.yaml's Ray settings, with a small object store for the test machine
         "ray": {**PREPROCESS["ray"], "object_store_memory": 150 * 2**20},
-        "dataset": {"name": "kubric", "root": str(root), "splits": None, "alignment": {}},
+        "dataset": dataset_section("kubric", root),
     }
     for key, value in overrides.items():
         section, _, name = key.partition(".")
@@ -75,6 +76,36 @@ def job_config(root, out, **overrides) -> dict:
         else:
             cfg[key] = value
     return cfg
+
+
+def dataset_section(name: str, root, settings: dict | None = None) -> dict:
+    """conf/dataset/<name>.yaml (its settings' one place) with `root` and a test's `settings` on
+    top: mappings merge key by key, anything else replaces. A window/filter setting given under
+    `window:` / `filters:` lands where the YAML keeps it (flat, or in its `window:` section), so a
+    test names the settings it is about once, whatever the dataset's spelling."""
+    from pipeline.sources import job_config as conf_job_config
+    from pipeline.windows import WindowOptions
+
+    ds = conf_job_config(name, root)["dataset"]
+    settings = dict(settings or {})
+    for section in ("window", "filters"):
+        given = settings.pop(section, None) or {}
+        for key, value in given.items():
+            if key in ds or key not in WindowOptions.settings():
+                ds[key] = value
+            elif isinstance(ds.get("window"), dict):
+                ds["window"][key] = value
+            else:
+                ds.setdefault(section, {})[key] = value
+    return merged(ds, settings)
+
+
+def merged(base: dict, top: dict) -> dict:
+    """`top` on `base`: mappings merge key by key, anything else replaces."""
+    out = dict(base)
+    for key, value in top.items():
+        out[key] = merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
 
 
 @pytest.fixture(scope="session")

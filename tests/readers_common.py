@@ -12,14 +12,14 @@ from pathlib import Path
 from pipeline import shards
 from pipeline.job import run_job
 
-from .conftest import job_config
+from .conftest import dataset_section, job_config, merged
 
 
 def config(root, out, name: str, settings: dict | None = None, **dataset) -> dict:
-    """The job config whose dataset section is this reader with `settings`, then `dataset`
-    (a keyword replaces a setting of the same name whole)."""
+    """The job config whose dataset section is conf/dataset/<name>.yaml with `settings`, then
+    `dataset`, on top (see conftest.dataset_section): a test overrides only what it is about."""
     cfg = job_config(root, out)
-    cfg["dataset"] = {"name": name, "root": str(root), **(settings or {}), **dataset}
+    cfg["dataset"] = dataset_section(name, root, merged(settings or {}, dataset))
     return cfg
 
 

@@ -48,7 +48,7 @@ from pipeline.sample_data import ensure_builtin_sample
 from pipeline.sources import build_source
 
 from . import fake_datasets as fd
-from .conftest import SHARED_REFERENCE, SIZE, job_config
+from .conftest import SHARED_REFERENCE, SIZE, dataset_section, job_config
 
 
 def convert_all(cfg: dict) -> dict[str, dict[str, bytes]]:
@@ -65,9 +65,16 @@ def convert_all(cfg: dict) -> dict[str, dict[str, bytes]]:
 
 
 def _dataset(root: Path, name: str, **dataset) -> dict:
+    """conf/dataset/<name>.yaml with the case's settings on top (conftest.dataset_section)."""
     cfg = job_config(root, root / "out")
-    cfg["dataset"] = {"name": name, "root": str(root), **dataset}
+    cfg["dataset"] = dataset_section(name, root, dataset)
     return cfg
+
+
+# The cases were recorded with settings that conf/dataset/*.yaml now sets otherwise (the paper's
+# runs): the readers' code defaults before issue 29, given here so that the recorded output holds.
+RECORDED_WINDOW = {"min_window_frames": 2}
+RECORDED_TRACKS = {"min_track_length": 1}
 
 
 def case_builtin(tmp: Path) -> dict:
@@ -97,12 +104,14 @@ def case_stereo4d(tmp: Path) -> dict:
     scene = fd.make_scene(num_frames=8, hw=hw, K=fd.stereo4d_intrinsics(hw), seed=5)
     observed = scene.vis & (np.random.default_rng(1).random(scene.vis.shape) > 0.3)
     fd.write_stereo4d(tmp / "s", "vidA_130030030", scene, split="train", observed=observed)
-    return _dataset(tmp / "s", "stereo4d", window={"window_length": 4}, filters={"min_valid_points": 10})
+    return _dataset(tmp / "s", "stereo4d", window={"window_length": 4, **RECORDED_WINDOW},
+                    filters={"min_valid_points": 10, **RECORDED_TRACKS})
 
 
 def case_pointodyssey(tmp: Path) -> dict:
     fd.write_pointodyssey(tmp / "p" / "train" / "ani_1", fd.make_scene(num_frames=8, hw=(90, 160), seed=11))
-    return _dataset(tmp / "p", "pointodyssey", window={"window_length": 4})
+    return _dataset(tmp / "p", "pointodyssey", window={"window_length": 4, **RECORDED_WINDOW},
+                    filters={**RECORDED_TRACKS, "max_tracks": None}, skip_prefixes=[])
 
 
 def case_dynamic_replica(tmp: Path) -> dict:
@@ -111,7 +120,8 @@ def case_dynamic_replica(tmp: Path) -> dict:
                              right=fd.make_scene(num_frames=8, hw=hw, seed=99), fmt="ndc_isotropic")
     fd.write_dynamic_replica(tmp / "d", "valid", "d4e5f6-1_obj", fd.make_scene(num_frames=4, hw=hw, seed=22),
                              fmt="ndc_norm_image_bounds")
-    return _dataset(tmp / "d", "dynamic_replica", window={"window_length": 4})
+    return _dataset(tmp / "d", "dynamic_replica", window={"window_length": 4, **RECORDED_WINDOW},
+                    filters={**RECORDED_TRACKS, "max_tracks": None})
 
 
 def case_mcap(tmp: Path) -> dict:
@@ -134,7 +144,7 @@ def case_scannetpp(tmp: Path) -> dict:
     fd.write_scannetpp(tmp / "sc" / "0a5c", fd.make_rigid_scene(n, hw, with_object=False, sky=False))
     fd.write_scannetpp(tmp / "sc" / "1b7d", fd.make_rigid_scene(
         n, hw, with_object=False, sky=False, K=np.array([[70.0, 0, 50.2], [0, 72.0, 40.7], [0, 0, 1]])), prefix="frame_")
-    return _dataset(tmp / "sc", "scannetpp", window={"window_length": n, "min_window_frames": 2})
+    return _dataset(tmp / "sc", "scannetpp", window={"window_length": n, "min_window_frames": 2, "frame_stride": 1})
 
 
 def case_arkitscenes(tmp: Path) -> dict:
@@ -143,7 +153,7 @@ def case_arkitscenes(tmp: Path) -> dict:
                                   K=np.array([[80.0, 0, 54.3], [0, 81.0, 42.1], [0, 0, 1]]))
     fd.write_arkitscenes_raw(tmp / "a", "Training", "41069021", upright, sky="Left")  # rotate_upright
     return _dataset(tmp / "a", "arkitscenes", layout="raw", sky_from="metadata",
-                    window={"window_length": n, "min_window_frames": 2})
+                    window={"window_length": n, "min_window_frames": 2, "frame_stride": 1})
 
 
 def case_hypersim(tmp: Path) -> dict:
