@@ -1,13 +1,21 @@
-"""The reader registry: "module:Class" strings built from their typed constructors, one default per
-setting, unknown dataset keys an error naming the valid ones."""
+"""The reader registry: "module:Class" strings built from their typed constructors, every value
+from conf/dataset/<name>.yaml (no default in code), unknown and missing dataset keys an error naming
+the key (and the valid ones, or the YAML file)."""
+import dataclasses
 import inspect
 from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
 
-from pipeline.sources import READERS, build_source, reader_class
-from pipeline.windows import WindowOptions
+from common.cli import ConfigError
+from pipeline.sources import READERS, build_source, option_parameters, reader_class
+from pipeline.sources.kubric import KubricOptions
+from pipeline.sources.mcap import McapOptions
+from pipeline.sources.recording import RecordingOptions
+from pipeline.sources.rosbag import RosbagOptions
+from pipeline.static_windows import ConsistencyOptions, RigidCheckOptions, StaticOptions
+from pipeline.windows import AlignmentOptions, WindowOptions, WindowPlan
 
 CONF = Path(__file__).resolve().parent.parent / "conf" / "dataset"
 RES = {"long_side": 112, "multiple": 14}
@@ -17,9 +25,8 @@ class TypedReader:
     """A plug-in written like the built-in readers: built from its signature, not from `(cfg)`."""
 
     name = "typed"
-    window_defaults = {"min_valid_points": 7}
 
-    def __init__(self, root: str, options: WindowOptions, flavour: str = "plain"):
+    def __init__(self, root: str, options: WindowOptions, *, flavour: str):
         self.root, self.options, self.flavour = root, options, flavour
 
 
@@ -38,15 +45,6 @@ def yaml(name):
     return ds
 
 
-# Where the yaml is a recipe on top of the code default (kept as it was: changing the code default would
-# change what a Python config that omits the key converts). Only entries listed here may disagree.
-YAML_RECIPES = {("pointodyssey", "skip_prefixes"): ["character", "gso_in_big", "gso_out_big"]}
-
-
-def _plain(v):
-    return list(v) if isinstance(v, tuple) else v
-
-
 @pytest.mark.parametrize("name", sorted(READERS))
 def test_every_registered_reader_builds_from_its_yaml(name, tmp_path):
     cls = reader_class(READERS[name])
@@ -54,33 +52,116 @@ def test_every_registered_reader_builds_from_its_yaml(name, tmp_path):
     assert type(src) is cls and src.name == name
 
 
+# --------------------------------------------------------------------------- one place for each value
+
+OPTION_CLASSES = (WindowPlan, WindowOptions, AlignmentOptions, StaticOptions, ConsistencyOptions, RigidCheckOptions,
+                  KubricOptions, McapOptions, RecordingOptions, RosbagOptions)
+
+
+@pytest.mark.parametrize("cls", OPTION_CLASSES, ids=lambda c: c.__name__)
+def test_option_classes_declare_no_defaults(cls):
+    """Values of settings live in conf/ only: the typed options hold fields and types."""
+    defaulted = [f.name for f in dataclasses.fields(cls)
+                 if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING]
+    assert defaulted == []
+
+
 @pytest.mark.parametrize("name", sorted(READERS))
-def test_the_yaml_restates_the_readers_own_defaults_without_changing_them(name):
-    """A reader setting's default is its constructor's keyword default (or its `window_defaults`);
-    the yaml, which the command line needs to name every key, may only repeat it."""
+def test_reader_constructors_declare_no_defaults(name):
+    params = inspect.signature(reader_class(READERS[name])).parameters.values()
+    assert [p.name for p in params if p.default is not inspect.Parameter.empty] == []
+
+
+def _fields(cls, prefix="", skip=()) -> set[str]:
+    return {prefix + f.name for f in dataclasses.fields(cls) if f.name not in skip}
+
+
+def option_keys(cls: type, ds: dict) -> set[str]:
+    """The YAML keys (dotted; `window.`/`filters.` are the flat settings' other spelling) that the
+    fields of an options class take their values from."""
+    if cls is WindowOptions:
+        return (_fields(WindowOptions, skip={"long_side", "multiple", "alignment"})
+                | _fields(AlignmentOptions, "alignment."))
+    if cls is StaticOptions:
+        rigid = _fields(RigidCheckOptions, "rigid_check.") if "rigid_check" in ds else set()
+        return WindowPlan.settings() | _fields(ConsistencyOptions, "consistency.") | rigid
+    if cls is KubricOptions:
+        return _fields(KubricOptions, "alignment.", skip={"long_side", "multiple"})
+    if cls is McapOptions:
+        return {"topics." + f.name[: -len("_topic")] for f in dataclasses.fields(McapOptions)}
+    if cls is RosbagOptions:
+        return {"topics." + t for t in RosbagOptions.TOPICS} | {"tf_topics", "pose_frame"}
+    return _fields(cls)
+
+
+def yaml_keys(ds: dict) -> set[str]:
+    """The YAML's setting keys, dotted to the leaves (`window.x` and `filters.x` as flat `x`)."""
+    keys = set()
+    for key, value in ds.items():
+        if key in ("name", "root"):
+            continue
+        if key in ("window", "filters"):
+            keys |= set(value)
+        elif isinstance(value, dict):
+            keys |= {f"{key}.{k}" for k in value}
+        else:
+            keys.add(key)
+    return keys
+
+
+@pytest.mark.parametrize("name", sorted(READERS))
+def test_the_yaml_keys_and_the_readers_fields_match_one_to_one(name):
+    """Every value a reader takes has its key in conf/dataset/<name>.yaml and every key there is a
+    field of the reader's options or a constructor parameter: both ways, so nothing falls back on a
+    value in code and nothing in the YAML is silently ignored."""
     cls = reader_class(READERS[name])
     ds = yaml(name)
+    options = option_parameters(cls)
+    wanted = set()
     for p in inspect.signature(cls).parameters.values():
-        if p.default is not inspect.Parameter.empty and p.name in ds:
-            want = YAML_RECIPES.get((name, p.name), _plain(p.default))
-            assert _plain(ds[p.name]) == want, (name, p.name)
-    for key, value in getattr(cls, "window_defaults", {}).items():
-        if key == "alignment":
-            assert {k: ds[key][k] for k in value} == value
-        else:
-            assert ds[key] == value, (name, key)
+        if p.name in options:
+            wanted |= option_keys(options[p.name], ds)
+        elif p.name != "root":
+            wanted.add(p.name)
+    assert sorted(yaml_keys(ds) - wanted) == [] and sorted(wanted - yaml_keys(ds)) == []
 
 
-def test_a_python_config_gets_the_same_reader_defaults_as_the_command_line(tmp_path):
-    src = build_source({"resolution": RES, "dataset": {"name": "stereo4d", "root": str(tmp_path)}})
+def test_the_dense_rigid_reader_has_its_rigid_check():
+    assert "rigid_check" in yaml("vkitti2")
+
+
+def test_the_settings_come_from_the_yaml(tmp_path):
+    """A reader alone gets the values `pipeline.preprocess dataset=<name>` uses, from conf/ (the
+    paper's Stereo4D filter, the recordings' poses as recorded), overrides on top."""
+    src = build_source("stereo4d", root=tmp_path)
     assert (src.hfov_deg, src.default_split) == (60.0, "train")
     assert (src.options.min_valid_points, src.options.density_level, src.options.alignment.mode) == (10000, "scene", "pose")
-    mcap = build_source({"resolution": RES, "dataset": {"name": "mcap", "root": str(tmp_path), "depth_scale": 0.01}})
+    mcap = build_source("mcap", root=tmp_path, depth_scale=0.01)
     assert mcap.options.alignment.mode == "pose" and mcap.rec.depth_scale == 0.01
-    bag = build_source({"resolution": RES, "dataset": {"name": "rosbag", "root": str(tmp_path), "sync_tolerance_ms": 5}})
+    bag = build_source("rosbag", root=tmp_path, sync_tolerance_ms=5)
     assert bag.options.alignment.mode == "pose" and bag.rec.sync_tolerance_ms == 5 and bag.ros.tf_topics == ("/tf", "/tf_static")
-    po = build_source({"resolution": RES, "dataset": {"name": "pointodyssey", "root": str(tmp_path)}})
-    assert po.options.min_valid_points == 0 and po.options.alignment.mode != "pose"  # stereo4d's defaults are its own
+    po = build_source("pointodyssey", root=tmp_path)
+    assert po.options.min_valid_points == 0 and po.options.alignment.mode == "check"
+
+
+@pytest.mark.parametrize("name, path", [("stereo4d", "hfov_deg"), ("stereo4d", "min_track_length"),
+                                        ("kubric", "alignment.max_bbox_error"), ("waymo", "consistency.tolerance"),
+                                        ("waymo", "window.min_window_frames"), ("vkitti2", "rigid_check.min_overlap"),
+                                        ("mcap", "topics.depth"), ("rosbag", "depth_scale"),
+                                        ("pointodyssey", "alignment.min_points"), ("scannetpp", "mesh_far")])
+def test_a_missing_key_names_itself_and_its_yaml(name, path, tmp_path):
+    """A Python config without a setting (no value in code to fall back on) is an error naming
+    the key and the file that holds its value."""
+    ds = dict(yaml(name), root=str(tmp_path))
+    *parents, key = path.split(".")
+    node = ds
+    for parent in parents:
+        node[parent] = dict(node[parent])
+        node = node[parent]
+    del node[key]
+    with pytest.raises(ConfigError) as err:
+        build_source({"resolution": RES, "dataset": ds})
+    assert key in str(err.value) and f"conf/dataset/{name}.yaml" in str(err.value)
 
 
 @pytest.mark.parametrize("name, key, hint", [("stereo4d", "hfov", "hfov_deg"), ("movi_f", "confg", "config"),
@@ -101,13 +182,16 @@ def test_a_replaced_setting_says_what_to_use(tmp_path):
 
 
 def test_a_plugin_is_built_the_same_way(tmp_path):
+    window = {k: v for k, v in yaml("dynamic_replica").items() if k in WindowOptions.settings() | {"alignment"}}
     ds = {"name": "typed", "root": str(tmp_path), "source_class": f"{__name__}:TypedReader", "flavour": "spicy",
-          "window_length": 5}
+          **window, "window_length": 5, "min_valid_points": 7}
     src = build_source({"resolution": RES, "dataset": ds})
     assert isinstance(src, TypedReader) and src.flavour == "spicy"
     assert (src.options.window_length, src.options.min_valid_points, src.options.long_side) == (5, 7, 112)
     with pytest.raises(ValueError, match=r"unknown key dataset.flavor .*valid keys: .*flavour"):
         build_source({"resolution": RES, "dataset": {**ds, "flavour": None, "flavor": "x"}})
+    with pytest.raises(ConfigError, match=r"missing key dataset.flavour"):
+        build_source({"resolution": RES, "dataset": {k: v for k, v in ds.items() if k != "flavour"}})
 
 
 def test_a_plugin_without_options_gets_the_whole_config(tmp_path):

@@ -3,58 +3,91 @@ import numpy as np
 import pytest
 
 from common import geometry as geo
-from pipeline.windows import WindowOptions, plan_windows, sparse_depth
+from common.cli import ConfigError
+from pipeline.sources import build_source
+from pipeline.windows import WindowOptions, WindowPlan, plan_windows, sparse_depth
+
 from .conftest import RESOLUTION
+from .test_reader_registry import yaml
 
 
 def starts(windows):
     return [(int(w[0]), len(w), int(np.diff(w).max()) if len(w) > 1 else 0) for w in windows]
 
 
+def plan(**window):
+    """The window plan of a reader built from its YAML (conf/dataset/dynamic_replica.yaml) with `window` on top."""
+    return build_source("dynamic_replica", root="/unused", **window).options
+
+
 def test_window_length_stride_overlap_and_frame_stride():
-    assert starts(plan_windows(10, WindowOptions(**RESOLUTION, window_length=4))) == [(0, 4, 1), (4, 4, 1)]
-    assert starts(plan_windows(10, WindowOptions(**RESOLUTION, window_length=4, window_stride=2))) == [(0, 4, 1), (2, 4, 1), (4, 4, 1), (6, 4, 1)]
-    # frame stride 2: a window spans 7 source frames; windows do not overlap by default
-    assert starts(plan_windows(20, WindowOptions(**RESOLUTION, window_length=4, frame_stride=2))) == [(0, 4, 2), (8, 4, 2)]
+    one = {"frame_stride": 1, "window_stride": None}
+    assert starts(plan_windows(10, plan(window_length=4, **one))) == [(0, 4, 1), (4, 4, 1)]
+    assert starts(plan_windows(10, plan(window_length=4, window_stride=2))) == [(0, 4, 1), (2, 4, 1), (4, 4, 1), (6, 4, 1)]
+    # frame stride 2: a window spans 7 source frames; windows do not overlap without a window stride
+    assert starts(plan_windows(20, plan(window_length=4, frame_stride=2, window_stride=None))) == [(0, 4, 2), (8, 4, 2)]
     # shorter than one window: one short window if long enough, else none
-    assert starts(plan_windows(5, WindowOptions(**RESOLUTION, window_length=8, min_window_frames=3))) == [(0, 5, 1)]
-    assert plan_windows(2, WindowOptions(**RESOLUTION, window_length=8, min_window_frames=3)) == []
-    assert starts(plan_windows(6, WindowOptions(**RESOLUTION, window_length=None))) == [(0, 6, 1)]
+    assert starts(plan_windows(5, plan(window_length=8, min_window_frames=3, **one))) == [(0, 5, 1)]
+    assert plan_windows(2, plan(window_length=8, min_window_frames=3, **one)) == []
+    assert starts(plan_windows(6, plan(window_length=None, **one))) == [(0, 6, 1)]
+
+
+def settings(name="dynamic_replica"):
+    """(the flat window/filter settings, the other keys) of conf/dataset/<name>.yaml, `resolution` merged
+    in as the readers' factories do."""
+    ds = dict(yaml(name), resolution=RESOLUTION)
+    flat = {k: v for k, v in ds.items() if k in WindowOptions.settings()}
+    return flat, {k: v for k, v in ds.items() if k not in flat}
 
 
 def test_options_from_config_sections_and_unknown_keys():
-    cfg = {"resolution": {"long_side": 224, "multiple": 14}, "window": {"window_length": 12, "frame_stride": 2},
-           "filters": {"min_valid_points": 5}, "alignment": {"mode": "fit"}}
-    opts = WindowOptions.from_config(cfg, min_valid_points=10000)
+    flat, rest = settings()
+    window = {k: flat[k] for k in WindowPlan.settings()}
+    filters = {k: v for k, v in flat.items() if k not in window}
+    cfg = {**rest, "resolution": {"long_side": 224, "multiple": 14}, "window": {**window, "window_length": 12, "frame_stride": 2},
+           "filters": {**filters, "min_valid_points": 5}, "alignment": {**rest["alignment"], "mode": "fit"}}
+    opts = WindowOptions.from_config(cfg)
     assert (opts.long_side, opts.window_length, opts.frame_stride, opts.min_valid_points) == (224, 12, 2, 5)
     assert opts.alignment.mode == "fit"
-    assert WindowOptions.from_config({"resolution": RESOLUTION, "resolution": RESOLUTION}, min_valid_points=10000).min_valid_points == 10000
     with pytest.raises(ValueError, match="unknown window/filter settings"):
-        WindowOptions.from_config({"resolution": RESOLUTION, "filters": {"min_points": 3}})
+        WindowOptions.from_config({**rest, **flat, "filters": {"min_points": 3}})
     with pytest.raises(ValueError, match="alignment.mode"):
-        WindowOptions.from_config({"resolution": RESOLUTION, "alignment": {"mode": "guess"}})
+        WindowOptions.from_config({**rest, **flat, "alignment": {**rest["alignment"], "mode": "guess"}})
+    # no value in code: a setting the config lacks is an error naming it and where it belongs
+    with pytest.raises(ConfigError, match=r"conf/dataset/x.yaml: missing key\(s\) min_motion"):
+        WindowOptions.from_config({**rest, **{k: v for k, v in flat.items() if k != "min_motion"}}, "conf/dataset/x.yaml")
+    with pytest.raises(ConfigError, match=r"conf/dataset/x.yaml alignment: missing key\(s\) min_points"):
+        WindowOptions.from_config({**rest, **flat, "alignment": {k: v for k, v in rest["alignment"].items() if k != "min_points"}},
+                                  "conf/dataset/x.yaml")
 
 
 def test_flat_setting_names_are_accepted_validated_and_agree_with_the_sections():
     """`dataset.min_valid_points` (flat, the documented name) = `dataset.filters.min_valid_points`."""
     from pipeline.static_windows import StaticOptions
 
-    flat = WindowOptions.from_config({"resolution": RESOLUTION, "min_valid_points": 7, "window_length": 6, "density_level": "scene",
+    base, rest = settings()
+    flat = WindowOptions.from_config({**rest, **base, "min_valid_points": 7, "window_length": 6, "density_level": "scene",
                                       "root": "/x", "hfov_deg": 60.0})  # reader keys are not settings
-    nested = WindowOptions.from_config({"resolution": RESOLUTION, "filters": {"min_valid_points": 7, "density_level": "scene"},
+    others = {k: v for k, v in base.items() if k not in ("min_valid_points", "window_length", "density_level")}
+    nested = WindowOptions.from_config({**rest, **others, "filters": {"min_valid_points": 7, "density_level": "scene"},
                                         "window": {"window_length": 6}})
     assert flat == nested and (flat.min_valid_points, flat.window_length, flat.density_level) == (7, 6, "scene")
     # the same value in both spellings is fine; different values are an error naming both
-    assert WindowOptions.from_config({"resolution": RESOLUTION, "min_valid_points": 7, "filters": {"min_valid_points": 7}}).min_valid_points == 7
+    assert WindowOptions.from_config({**rest, **base, "min_valid_points": 7, "filters": {"min_valid_points": 7}}).min_valid_points == 7
     with pytest.raises(ValueError, match=r"dataset.filters.min_valid_points=5 and dataset.min_valid_points=7 disagree"):
-        WindowOptions.from_config({"resolution": RESOLUTION, "min_valid_points": 7, "filters": {"min_valid_points": 5}})
+        WindowOptions.from_config({**rest, **base, "min_valid_points": 7, "filters": {"min_valid_points": 5}})
     with pytest.raises(ValueError, match=r"unknown window/filter settings \['window.min_point'\]; known: .*min_valid_points"):
-        WindowOptions.from_config({"resolution": RESOLUTION, "window": {"min_point": 3}})
+        WindowOptions.from_config({**rest, **base, "window": {"min_point": 3}})
     with pytest.raises(ValueError, match="density_level must be scene or window"):
-        WindowOptions.from_config({"resolution": RESOLUTION, "density_level": "clip"})
-    # the static readers' options read the flat names too (frame-stride ranges included)
-    st = StaticOptions.from_config({"resolution": RESOLUTION, "frame_stride": [1, 3], "window_length": 5, "layout": "raw"})
+        WindowOptions.from_config({**rest, **base, "density_level": "clip"})
+    # the static readers' options read the flat names too (frame-stride ranges included); their
+    # windows have no track filters, so a filter setting is unknown there
+    static = yaml("hypersim")
+    st = StaticOptions.from_config({"resolution": RESOLUTION, "consistency": static["consistency"], "layout": "raw",
+                                    "frame_stride": [1, 3], "window_length": 5, "window_stride": None, "min_window_frames": 2})
     assert st.stride_range == (1, 3) and st.window.window_length == 5 and st.window.frame_stride == 1
+    with pytest.raises(ValueError, match=r"unknown window/filter settings \['window.min_valid_points'\]"):
+        StaticOptions.from_config({**static, "resolution": RESOLUTION, "window": {**static["window"], "min_valid_points": 3}})
 
 
 @pytest.mark.parametrize("name", ["stereo4d", "pointodyssey", "dynamic_replica", "mcap"])

@@ -109,23 +109,22 @@ def build_reader(spec: str, cfg: dict):
     if gone:
         raise ConfigError(REMOVED_KEYS[gone[0]])
     where = yaml_name(ds.get("name"))
-    section = {**ds, "resolution": cfg["resolution"]}
-    args, valid = {}, set(JOB_KEYS)
-    for p in inspect.signature(cls).parameters.values():
-        if p.name in options:
-            args[p.name] = options[p.name].from_config(section, where)
-            valid |= config_keys(options[p.name])
-            continue
-        valid.add(p.name)
-        if p.name in ds:
-            args[p.name] = ds[p.name]
-        elif p.default is inspect.Parameter.empty:
-            raise ConfigError(f"{where}: missing key dataset.{p.name} ({spec} needs it; set it in the YAML)")
-    unknown = sorted(set(ds) - valid)
+    params = inspect.signature(cls).parameters.values()
+    valid = set(JOB_KEYS).union(*(config_keys(options[p.name]) if p.name in options else {p.name} for p in params))
+    unknown = sorted(set(ds) - valid)  # first: a misspelt key is unknown before its right spelling is missing
     if unknown:
         raise ConfigError(f"unknown key{'s' if len(unknown) > 1 else ''} "
                           f"{', '.join('dataset.' + k for k in unknown)} for dataset {ds.get('name')!r} "
                           f"({spec}, {where}); valid keys: {', '.join(sorted(valid))}")
+    section = {**ds, "resolution": cfg["resolution"]}
+    args = {}
+    for p in params:
+        if p.name in options:
+            args[p.name] = options[p.name].from_config(section, where)
+        elif p.name in ds:
+            args[p.name] = ds[p.name]
+        elif p.default is inspect.Parameter.empty:
+            raise ConfigError(f"{where}: missing key dataset.{p.name} ({spec} needs it; set it in the YAML)")
     return cls(**args)
 
 
