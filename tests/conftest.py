@@ -100,6 +100,19 @@ def dataset_section(name: str, root, settings: dict | None = None) -> dict:
     return merged(ds, settings)
 
 
+def reader(name: str, root="/unused", long_side: int | None = None, **dataset):
+    """The reader `build_source(name, root=...)` builds (every value from conf/dataset/<name>.yaml and
+    conf/preprocess.yaml), with a test's `dataset` settings on top as in `dataset_section` and the
+    sample size `long_side` when given. Readers touch their root only when listing scenes."""
+    from pipeline.sources import build_source, job_config as conf_job_config
+
+    cfg = conf_job_config(name, root)
+    cfg["dataset"] = dataset_section(name, root, dataset)
+    if long_side is not None:
+        cfg["resolution"]["long_side"] = long_side
+    return build_source(cfg)
+
+
 def merged(base: dict, top: dict) -> dict:
     """`top` on `base`: mappings merge key by key, anything else replaces."""
     out = dict(base)

@@ -15,11 +15,11 @@ from scipy.spatial.transform import Rotation
 from common import geometry as geo
 from pipeline import shards, synthetic
 from pipeline.sources.base import SceneError
-from pipeline.sources.kubric import KubricOptions, convert_kubric_scene, read_scene_folder
+from pipeline.sources.kubric import convert_kubric_scene, read_scene_folder
 
-from .conftest import RESOLUTION, SIZE
+from .conftest import SIZE, reader
 
-OPTS = KubricOptions(long_side=SIZE, multiple=RESOLUTION["multiple"])
+OPTS = reader("kubric", long_side=SIZE).options  # conf/dataset/kubric.yaml's checks, at the test size
 
 
 @pytest.fixture(scope="module")
@@ -164,7 +164,7 @@ def test_planar_depth_where_ray_distance_is_expected_fails(scene_dir, tmp_path):
 
 
 def test_resizing_keeps_tracks_and_cameras_consistent(scene_dir):
-    sample = convert_kubric_scene(read_scene_folder(scene_dir, "00003", "train"), KubricOptions(long_side=518, multiple=RESOLUTION["multiple"]))
+    sample = convert_kubric_scene(read_scene_folder(scene_dir, "00003", "train"), reader("kubric").options)
     assert sample.rgb.shape[1:3] == (518, 518)
     pm = sample.meta["pixel_map"]
     assert pm["sx"] == pytest.approx(518 / SIZE) and pm["ox"] == pytest.approx((518 / SIZE - 1) / 2)

@@ -15,15 +15,14 @@ from common import geometry as geo
 from pipeline import shards
 from pipeline.job import run_job
 
-from .conftest import job_config
+from .conftest import dataset_section, job_config
 from .test_movi_f_tfds import DATA_DIR, FIXTURE_ROOT
 
 
 def movi_cfg(root, out):
     cfg = job_config(root, out)
     cfg["resolution"]["long_side"] = 126
-    cfg["dataset"] = {"name": "movi_f", "root": str(root), "config": "128x128", "version": None,
-                      "splits": None, "alignment": {}}
+    cfg["dataset"] = dataset_section("movi_f", root, {"config": "128x128"})
     return cfg
 
 

@@ -20,7 +20,7 @@ from pipeline.sources import movi_f as mf
 from pipeline.sources import tfrecord as tfr
 from pipeline.sources.kubric_scene import KubricScene
 
-from .conftest import RESOLUTION, SHARED_REFERENCE
+from .conftest import SHARED_REFERENCE, reader
 
 FIXTURE_ROOT = SHARED_REFERENCE / "fixtures" / "movi_f_tfds"
 DATA_DIR = FIXTURE_ROOT / "movi_f/128x128/1.0.0"
@@ -355,7 +355,7 @@ def test_config_chosen_from_what_is_there(tmp_path, capsys):
     assert mf.choose_config(only / "movi_f") [0] == "128x128"
     assert mf.choose_config(only / "movi_f/128x128") == ("128x128", None)  # the path names it
     assert mf.choose_config(only / "movi_f/128x128/1.0.0") == ("128x128", None)
-    source = mf.MoviFSource(only, mf.KubricOptions(long_side=56, multiple=RESOLUTION["multiple"]), config=None)
+    source = reader("movi_f", only, long_side=56, config=None)
     refs = source.list_scenes()
     assert len(refs) == 3 and "using 128x128, the only configuration" in capsys.readouterr().out
     sample = next(source.convert(refs[0]))  # the tasks find the same configuration
@@ -371,7 +371,7 @@ def test_config_chosen_from_what_is_there(tmp_path, capsys):
         mf.choose_config(several)
     with pytest.raises(mf.MoviFConfigError, match=r"'512x512' not found in .*several/movi_f, which holds "
                                                   r"128x128, 256x256; pass dataset.config=128x128, dataset.config=256x256"):
-        mf.MoviFSource(several, mf.KubricOptions(**RESOLUTION), config="512x512").list_scenes()
+        reader("movi_f", several, config="512x512").list_scenes()
     with pytest.raises(mf.MoviFConfigError, match=r"version '2.0.0' .* holds 1.0.0; pass dataset.version=1.0.0"):
         mf.find_movi_f_dir(several, "256x256", "2.0.0")
     with pytest.raises(mf.MoviFConfigError, match="no TFDS movi_f data under dataset.root"):

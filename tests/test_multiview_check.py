@@ -1,16 +1,19 @@
 """The stage III multi-view check: pairs chosen by camera motion, the gravity guard, and each pose
 convention mistake caught at 10 and 60 fps and for side cameras."""
+import dataclasses
+
 import numpy as np
 import pytest
 
 from common import geometry as geo
 from pipeline.sources.base import SceneError
-from pipeline.static_windows import (ConsistencyOptions, StaticOptions, check_gravity, iter_static_samples,
-                                     moved_partner, reprojection_agreement)
+from pipeline.static_windows import check_gravity, iter_static_samples, moved_partner, reprojection_agreement
 from pipeline.windows import TrackScene
 
 from . import fake_datasets as fd
+from .conftest import reader
 
+CONSISTENCY = reader("waymo").options.consistency  # conf/dataset/waymo.yaml's
 HW = (42, 56)
 K = np.array([[44.0, 0, 27.5], [0, 44.0, 20.5], [0, 0, 1.0]])
 SIDE = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # OpenCV camera looking along world +y (left of the car)
@@ -53,8 +56,7 @@ def track_scene(c2w, depth, rgb) -> TrackScene:
 
 
 def samples(scene, world_down=None, window_length=12):
-    opts = StaticOptions.from_config({"window": {"window_length": window_length, "min_window_frames": 2},
-                                      "resolution": {"long_side": 56, "multiple": 14}})
+    opts = reader("waymo", long_side=56, window={"window_length": window_length, "min_window_frames": 2}).options
     return list(iter_static_samples(scene, opts, world_down=world_down))
 
 
@@ -84,7 +86,7 @@ def test_frames_next_to_each_other_do_not_expose_a_mistake_on_60fps_video(scenes
     c2w, depth, _ = scenes["room 60 fps"]
     bad = FLIPS["transposed rotation"](c2w)
     near, _ = reprojection_agreement(depth.astype(np.float64), np.repeat(K[None], len(c2w), 0), bad, 0, 1, 0.03)
-    j, motion = moved_partner(bad, 0, depth[0], ConsistencyOptions())
+    j, motion = moved_partner(bad, 0, depth[0], CONSISTENCY)
     far, _ = reprojection_agreement(depth.astype(np.float64), np.repeat(K[None], len(c2w), 0), bad, 0, j, 0.03)
     assert near > 0.6 and far < 0.6 and motion["moved"] and j > 6
 
@@ -112,11 +114,11 @@ def test_side_camera_depth_cannot_tell_waymo_axes_but_gravity_can(scenes):
 def test_pairs_are_chosen_by_motion_not_index():
     c2w = fd.room_camera(raw=False, pan_deg_s=8.0, speed=0.0).c2w(np.arange(120) / 60)
     depth = np.full(HW, 4.0)
-    j, motion = moved_partner(c2w, 0, depth, ConsistencyOptions(min_rotation_deg=5.0, min_baseline=10.0))
+    j, motion = moved_partner(c2w, 0, depth, dataclasses.replace(CONSISTENCY, min_rotation_deg=5.0, min_baseline=10.0))
     # 8 deg/s: 5 deg after 0.625 s, frame 38 at 60 fps
     assert j == 38 and motion["rotation_deg"] == pytest.approx(38 / 60 * 8, rel=1e-6) and motion["moved"]
     still = np.repeat(c2w[:1], 10, 0)
-    j, motion = moved_partner(still, 0, depth, ConsistencyOptions())
+    j, motion = moved_partner(still, 0, depth, CONSISTENCY)
     assert not motion["moved"]
 
 

@@ -7,8 +7,7 @@ from common import geometry as geo
 from pipeline.sources.base import SceneError
 from pipeline.sources.tf_tree import TfTree
 from pipeline.sources.time_chunks import plan_chunks
-from pipeline.windows import WindowOptions
-from .conftest import RESOLUTION
+from pipeline.sources import build_source
 
 MS = 1_000_000
 
@@ -71,8 +70,9 @@ def test_tree_errors():
 
 def test_time_chunks_hold_whole_windows():
     period = 33_333_333
-    chunks = plan_chunks(0, 95 * period, 96, WindowOptions(**RESOLUTION, window_length=8), 2)
+    window = build_source("rosbag", root="/unused", window_length=8, frame_stride=1, window_stride=None).options
+    chunks = plan_chunks(0, 95 * period, 96, window, 2)
     stamps = np.arange(96) * period + np.random.default_rng(0).integers(-3_000_000, 3_000_000, 96)
     counts = [int(((stamps >= a) & (stamps < b)).sum()) for a, b in chunks]
     assert counts == [16] * 6
-    assert plan_chunks(0, 10, 5, WindowOptions(**RESOLUTION, window_length=8), None) == [(0, 11)]
+    assert plan_chunks(0, 10, 5, window, None) == [(0, 11)]

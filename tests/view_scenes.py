@@ -10,16 +10,16 @@ import numpy as np
 
 from pipeline import shards
 from common.geometry import depth_points_in_world
-from pipeline.sources.kubric import KubricOptions, convert_kubric_scene, read_scene_folder
+from pipeline.sources.kubric import convert_kubric_scene, read_scene_folder
 
-from .conftest import RESOLUTION
+from .conftest import reader
 
 
 def write_shard(scene_dir: Path, path: Path, size: int) -> dict:
     """The scene as a one-sample shard at ``path``; returns the decoded sample."""
     import webdataset as wds
 
-    sample = convert_kubric_scene(read_scene_folder(scene_dir, "00003", "train"), KubricOptions(long_side=size, multiple=RESOLUTION["multiple"]))
+    sample = convert_kubric_scene(read_scene_folder(scene_dir, "00003", "train"), reader("kubric", long_side=size).options)
     path.parent.mkdir(parents=True, exist_ok=True)
     with wds.TarWriter(str(path)) as writer:
         writer.write(shards.encode_sample(sample))

@@ -2,7 +2,7 @@
 of the job (`<key>-00012`, location `<path>@<start>-<stop>`), read with these margins."""
 from __future__ import annotations
 
-from ..windows import WindowOptions
+from ..windows import WindowPlan
 from .base import SceneRef
 
 # Transforms are read this far beyond a chunk's time range (by recording time), so that the samples
@@ -13,7 +13,7 @@ TF_MARGIN_NS = 1_000_000_000
 DEPTH_MARGIN_NS = 250_000_000
 
 
-def plan_chunks(start_ns: int, end_ns: int, num_images: int, window: WindowOptions,
+def plan_chunks(start_ns: int, end_ns: int, num_images: int, window: WindowPlan,
                 chunk_windows: int | None) -> list[tuple[int, int]]:
     """[start, stop) time ranges of about `chunk_windows` windows of images each (by the mean rate)."""
     if chunk_windows is None or window.window_length is None or num_images < 2 or end_ns <= start_ns:
