@@ -7,10 +7,8 @@ from scipy.spatial.transform import Rotation
 
 from model import export_mcap as ex
 from common.drawing import grid_indices
-from pipeline.sources.mcap import McapOptions, McapSource, _plain, _ProtobufDecoder
-from pipeline.sources.recording import RecordingOptions
-from pipeline.windows import WindowOptions
-from .conftest import RESOLUTION
+from pipeline.sources.mcap import _plain, _ProtobufDecoder
+from .conftest import reader
 
 pytest.importorskip("foxglove")
 S, H, W = 4, 20, 28
@@ -97,8 +95,7 @@ def test_protobuf_scene_written_by_the_sdk_opens_back(tmp_path, prediction):
         assert len(lines) == (1 if t else 0) and (not t or len(lines[0]["points"]) == 2 * 12 * min(t, 2))
     assert [lt for lt, _ in by_topic["/tf"]] == [int(t * 1e8) for t in range(S)]
     # and the platform's own Foxglove reader gets the predicted cameras back
-    src = McapSource(path, WindowOptions(**RESOLUTION, window_length=S, alignment={"mode": "pose"}), McapOptions(),
-                     recording=RecordingOptions(chunk_windows=None))
+    src = reader("mcap", path, window_length=S, chunk_windows=None)
     scene = src.read_scene(src.list_scenes()[0])
     np.testing.assert_allclose(scene.cam2world, c2w, atol=1e-9)
     np.testing.assert_allclose(scene.intrinsics, k)

@@ -10,17 +10,15 @@ from pipeline import shards
 from pipeline.job import run_job
 
 from . import fake_datasets as fd
-from .conftest import SIZE, job_config
+from . import readers_common as rc
+from .conftest import SIZE
 
 HW = (84, SIZE)
 
 
 def config(root, out, **dataset):
-    cfg = job_config(root, out)
-    cfg["dataset"].update({"name": "mcap", "window": {"window_length": 4, "min_window_frames": 2},
-                           "topics": {"depth": "/camera/depth"}, "chunk_windows": None})
-    cfg["dataset"].update(dataset)
-    return cfg
+    return rc.config(root, out, "mcap", {"window": {"window_length": 4, "min_window_frames": 2},
+                                         "topics": {"depth": "/camera/depth"}, "chunk_windows": None}, **dataset)
 
 
 def report(out):

@@ -8,12 +8,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline.sources.mcap import McapOptions, McapSource
-from pipeline.sources.recording import BODY_FROM_OPTICAL, RecordingOptions
-from pipeline.windows import WindowOptions
+from pipeline.sources.recording import BODY_FROM_OPTICAL
 
 from . import ros_bags as rb
-from .conftest import RESOLUTION
+from .conftest import reader
 
 foxglove = pytest.importorskip("foxglove")
 
@@ -77,8 +75,7 @@ def write_sdk_mcap(path, frames=8, calibration=True, jpeg=False, tf_frames=None,
 
 
 def source(root, **recording):
-    return McapSource(root, WindowOptions(**RESOLUTION, window_length=4, min_window_frames=2, alignment={"mode": "pose"}),
-                      McapOptions(depth_topic="/camera/depth"), recording=RecordingOptions(**recording))
+    return reader("mcap", root, window_length=4, min_window_frames=2, topics={"depth": "/camera/depth"}, **recording)
 
 
 def test_frame_transform_chain_intrinsics_and_depth(tmp_path):
@@ -124,9 +121,8 @@ def test_time_chunks_of_an_sdk_recording(tmp_path):
 
 def test_ros2_bag_as_mcap_points_to_the_rosbag_reader(tmp_path):
     bag = rb.write_bag(tmp_path / "ros2", rb.BagSpec(frames=3), "mcap")
-    src = McapSource(rb.bare_mcap(bag), WindowOptions(**RESOLUTION, window_length=4, min_window_frames=2),
-                     McapOptions(image_topic="/camera/color/image_raw", calibration_topic="/camera/color/camera_info"),
-                     recording=RecordingOptions(chunk_windows=None))
+    src = reader("mcap", rb.bare_mcap(bag), window_length=4, min_window_frames=2, chunk_windows=None,
+                 topics={"image": "/camera/color/image_raw", "calibration": "/camera/color/camera_info"})
     (ref,) = src.list_scenes()
     with pytest.raises(Exception, match="is a ROS 2 \\(cdr\\) message .*read it with dataset=rosbag"):
         src.read_scene(ref)

@@ -14,13 +14,10 @@ from common import geometry as geo
 from pipeline import shards
 from pipeline.job import run_job
 from pipeline.sources.base import SceneError
-from pipeline.sources.recording import RecordingOptions
-from pipeline.sources.rosbag import RosbagOptions, RosbagSource
-from pipeline.windows import WindowOptions
 
+from . import readers_common as rc
 from . import ros_bags as rb
-from .conftest import job_config
-from .conftest import RESOLUTION
+from .conftest import reader
 
 KINDS = ["mcap", "sqlite3", "ros1"]
 
@@ -30,10 +27,7 @@ def bag_path(tmp_path, name, kind):
 
 
 def source(root, chunk_windows=None, window=4, **recording):
-    topics = recording.pop("topics", {})
-    return RosbagSource(root, WindowOptions(**RESOLUTION, window_length=window, min_window_frames=2, alignment={"mode": "pose"}),
-                        RecordingOptions(chunk_windows=chunk_windows, **recording),
-                        RosbagOptions.from_config({"topics": topics}))
+    return reader("rosbag", root, window_length=window, min_window_frames=2, chunk_windows=chunk_windows, **recording)
 
 
 def scene_of(path, **kw):
@@ -43,11 +37,8 @@ def scene_of(path, **kw):
 
 
 def config(root, out, **dataset):
-    cfg = job_config(root, out)
-    cfg["dataset"].update({"name": "rosbag", "window": {"window_length": 4, "min_window_frames": 2},
-                           "chunk_windows": None})
-    cfg["dataset"].update(dataset)
-    return cfg
+    return rc.config(root, out, "rosbag", {"window": {"window_length": 4, "min_window_frames": 2}, "chunk_windows": None},
+                     **dataset)
 
 
 def report(out):
@@ -85,8 +76,7 @@ def test_a_folder_of_bags_with_split_folders(tmp_path):
     refs = source(tmp_path).list_scenes()
     assert sorted((r.split, r.scene_id) for r in refs) == [("train", "arm"), ("train", "drive"), ("train", "loose"),
                                                            ("val", "walk")]
-    assert [r.scene_id for r in RosbagSource(tmp_path, WindowOptions(**RESOLUTION), RecordingOptions(), RosbagOptions(),
-                                             splits=["val"]).list_scenes()] == ["walk"]
+    assert [r.scene_id for r in reader("rosbag", tmp_path, splits=["val"]).list_scenes()] == ["walk"]
 
 
 def test_bare_mcap_file_and_world_frame_override(tmp_path):
