@@ -4,14 +4,13 @@ import numpy as np
 import pytest
 
 from common import geometry as geo
-from pipeline.sources.arkitscenes import ARKitScenesSource, sky_from_poses
+from pipeline.sources.arkitscenes import sky_from_poses
 from pipeline.sources.conversions import rotate_image, rotate_upright
-from pipeline.static_windows import StaticOptions, reprojection_agreement
-from pipeline.windows import WindowOptions
+from pipeline.static_windows import reprojection_agreement
 
 from . import fake_datasets as fd
 from . import readers_common as rc
-from .conftest import RESOLUTION
+from .conftest import reader
 
 HW = (84, 112)  # upright; the sensor frames are 112 x 84 portrait-turned
 N = 5
@@ -95,7 +94,7 @@ def test_bad_and_flipped_input_fails_per_scene(upright, tmp_path):
 
 
 def read_video(root, **options):
-    src = ARKitScenesSource(root, StaticOptions(WindowOptions(**RESOLUTION)), **options)
+    src = reader("arkitscenes", root, **options)
     (ref,) = src.list_scenes()
     return src.read_scene(ref)
 
@@ -172,7 +171,7 @@ def test_sky_direction_comes_from_the_poses_and_disagreement_is_recorded(tmp_pat
     assert rep["wrongsky"]["report"]["sky_disagrees"] and rep["wrongsky"]["report"]["sky_direction"] == "Left"
     assert rep["nosky"]["report"]["sky_direction_metadata"] is None and not rep["nosky"]["report"]["sky_disagrees"]
     assert rep["down"]["report"]["sky_direction"] == "Down" and not rep["down"]["report"]["sky_disagrees"]
-    src = ARKitScenesSource(tmp_path / "a", StaticOptions(WindowOptions(**RESOLUTION)))
+    src = reader("arkitscenes", tmp_path / "a")
     for ref in src.list_scenes():  # upright after the turn: the camera's y axis points down the z-up world
         assert (src.read_scene(ref).cam2world[:, :3, 1] @ [0, 0, -1.0] > 0.9).all()
     _, rep_meta, _ = run(tmp_path / "a", tmp_path / "out2", sky_from="metadata")

@@ -8,7 +8,7 @@ from pipeline.static_windows import reprojection_agreement
 
 from . import fake_datasets as fd
 from . import readers_common as rc
-from .conftest import RESOLUTION
+from .conftest import reader
 
 HW = (84, 112)
 N = 4
@@ -61,14 +61,11 @@ def test_bad_input_is_reported_per_scene(scene, tmp_path):
 
 # --------------------------------------------------------------------------- the raw release (HDF5)
 
-from pipeline.sources.hypersim import HypersimSource  # noqa: E402
 from pipeline.sources.hypersim_raw import pinhole, tonemap  # noqa: E402
-from pipeline.static_windows import StaticOptions  # noqa: E402
-from pipeline.windows import WindowOptions  # noqa: E402
 
 
 def raw_scenes(root):
-    src = HypersimSource(root, StaticOptions(WindowOptions(**RESOLUTION)), layout="raw")
+    src = reader("hypersim", root, layout="raw")
     return src, {r.scene_id: r for r in src.list_scenes()}
 
 
@@ -140,7 +137,7 @@ def test_raw_scene_through_the_job_with_missing_frames_and_bad_files(tmp_path):
 def test_raw_colour_hdf5_is_tone_mapped_like_the_release_tool(tmp_path):
     fd.write_hypersim_raw(tmp_path, "ai_001_001", "cam_00", fd.HYPERSIM_M_STANDARD, hw=HW, color_hdf5=True)
     fd.write_hypersim_camera_table(tmp_path, {"ai_001_001": (HW, fd.HYPERSIM_M_STANDARD)})
-    src = HypersimSource(tmp_path, StaticOptions(WindowOptions(**RESOLUTION)), layout="raw", rgb="color_hdf5")
+    src = reader("hypersim", tmp_path, layout="raw", rgb="color_hdf5")
     (ref,) = src.list_scenes()
     rgb = src.read_scene(ref).load_rgb(np.array([0]))[0].astype(np.float64)
     import h5py

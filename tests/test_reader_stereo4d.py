@@ -9,15 +9,19 @@ from pipeline.job import run_job
 
 from . import fake_datasets as fd
 from . import readers_common as rc
-from .conftest import SIZE
+from .conftest import SIZE, dataset_section
 
 HW = (SIZE, SIZE)
 K = fd.stereo4d_intrinsics(HW)
 
 
+YAML = dataset_section("stereo4d", None)  # conf/dataset/stereo4d.yaml (the paper's filter)
+
+
 def config(root, out, **dataset):
-    return rc.config(root, out, "stereo4d", {"window": {"window_length": 4}, "filters": {"min_valid_points": 10}},
-                     **dataset)
+    # min_track_length 1: the expectations below keep every track observed at a window's first frame
+    return rc.config(root, out, "stereo4d", {"window": {"window_length": 4},
+                                             "filters": {"min_valid_points": 10, "min_track_length": 1}}, **dataset)
 
 
 def report(out):
@@ -120,7 +124,7 @@ def test_window_level_density_filter_just_above_and_below_the_threshold(tmp_path
     _density_scene(tmp_path, "dense_0", [10001, 10000])
     _density_scene(tmp_path, "sparse_0", [10000, 9999])
     cfg = config(tmp_path, tmp_path / "out")
-    del cfg["dataset"]["filters"]  # the reader's default: more than 10 000 valid points ...
+    cfg["dataset"]["min_valid_points"] = YAML["min_valid_points"]  # conf/dataset/stereo4d.yaml's: more than 10 000 ...
     cfg["dataset"]["density_level"] = "window"  # ... here counted per window (flat spelling)
     run_job(cfg, None)
     rep = report(tmp_path / "out")
@@ -164,7 +168,8 @@ def test_scene_level_density_filter_is_the_default(tmp_path):
     _scene_density_scene(tmp_path, "over_0", 10001)
     _scene_density_scene(tmp_path, "at_0", 10000)
     cfg = config(tmp_path, tmp_path / "out")
-    del cfg["dataset"]["filters"]  # the reader's defaults: scene level, more than 10 000
+    cfg["dataset"]["min_valid_points"] = YAML["min_valid_points"]  # conf/dataset/stereo4d.yaml's: more than 10 000,
+    assert cfg["dataset"]["density_level"] == "scene"  # counted per scene
     run_job(cfg, None)
     rep = report(tmp_path / "out")
     assert rep["over_0"]["status"] == "written" and rep["over_0"]["samples"] == 2
@@ -182,7 +187,7 @@ def test_scene_level_density_filter_is_the_default(tmp_path):
     assert totals == {"scenes": 2, "scenes_filtered_scene_level": 1, "windows": 2, "windows_written": 2,
                       "windows_filtered_density": 0, "windows_filtered_motion": 0}
     # The same files under the window-level option: no window's first frame has 10 000 tracks.
-    cfg["dataset"]["filters"] = {"density_level": "window"}
+    cfg["dataset"]["density_level"] = "window"
     run_job(dict(cfg, output_dir=str(tmp_path / "out_w")), None)
     rep = report(tmp_path / "out_w")
     assert rep["over_0"]["status"] == rep["at_0"]["status"] == "filtered"

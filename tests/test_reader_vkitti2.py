@@ -8,12 +8,12 @@ from common import geometry as geo
 from pipeline import shards
 from pipeline.job import run_job
 from pipeline.sources.vkitti2 import depth_from_png
-from pipeline.static_windows import StaticOptions, plan_strided_windows, reprojection_agreement
-from pipeline.windows import WindowOptions, plan_windows
+from pipeline.static_windows import plan_strided_windows, reprojection_agreement
+from pipeline.windows import plan_windows
 
 from . import fake_datasets as fd
 from . import readers_common as rc
-from .conftest import RESOLUTION
+from .conftest import reader
 
 HW = (60, 160)  # resized to 42 x 112
 N = 6
@@ -152,10 +152,10 @@ def test_bad_and_flipped_input_fails_per_scene(converted, tmp_path):
 
 
 def test_stride_ranges_plan_windows_inside_the_sequence():
-    opts = StaticOptions(window=WindowOptions(**RESOLUTION, window_length=4, frame_stride=2))
+    opts = reader("vkitti2", window={"window_length": 4, "frame_stride": 2}).options
     fixed = plan_strided_windows(20, opts, "a")
     assert [(list(f), s) for f, s in fixed] == [(list(f), 2) for f in plan_windows(20, opts.window)]
-    ranged = StaticOptions.from_config({"resolution": RESOLUTION, "window": {"window_length": 4, "frame_stride": [1, 3]}})
+    ranged = reader("vkitti2", window={"window_length": 4, "frame_stride": [1, 3]}).options
     plan = plan_strided_windows(40, ranged, "scene")
     again = plan_strided_windows(40, ranged, "scene")  # deterministic per scene key
     assert len(again) == len(plan) and all(np.array_equal(a[0], b[0]) and a[1] == b[1] for a, b in zip(plan, again))
@@ -165,4 +165,4 @@ def test_stride_ranges_plan_windows_inside_the_sequence():
         assert len(frames) == 4 and frames[-1] < 40 and (np.diff(frames) == s).all()
     assert all(a[0][-1] < b[0][0] for a, b in zip(plan, plan[1:]))  # no overlap without window_stride
     with pytest.raises(ValueError, match="frame_stride"):
-        StaticOptions.from_config({"resolution": RESOLUTION, "window": {"frame_stride": [3, 1]}})
+        reader("vkitti2", window={"frame_stride": [3, 1]})

@@ -8,13 +8,10 @@ import pytest
 
 from pipeline.sources import tfrecord, waymo_lidar as wl, waymo_v1, waymo_v2
 from pipeline.sources.base import SceneRef
-from pipeline.sources.waymo import WaymoSource
-from pipeline.static_windows import StaticOptions
-from pipeline.windows import WindowOptions
 
 from . import readers_common as rc
 from . import waymo_release as wr
-from .conftest import RESOLUTION
+from .conftest import reader
 
 N = 4
 
@@ -179,15 +176,14 @@ def test_layout_auto_finds_each_layout_and_a_bad_layout_is_refused(seg, tmp_path
     wr.write_v1(tmp_path / "v1" / "segment-a.tfrecord", seg)
     wr.write_v2(tmp_path / "v2" / "validation", seg)
     wr.write_cut3r(tmp_path / "cut3r" / "segment-a", seg, wr.CAMERAS[0])
-    opts = StaticOptions(WindowOptions(**RESOLUTION))
     for name, layout in (("v1", "v1"), ("v2", "v2"), ("cut3r", "preprocessed")):
-        src = WaymoSource(tmp_path / name, opts, layout="auto", cameras=[1])
+        src = reader("waymo", tmp_path / name, layout="auto", cameras=[1])
         assert src.detect_layout() == layout
         refs = src.list_scenes()
         assert len(refs) == 1 and refs[0].scene_id.endswith("_cam1")
-    assert WaymoSource(tmp_path / "v2", opts, layout="auto").list_scenes()[0].split == "validation"
+    assert reader("waymo", tmp_path / "v2", layout="auto").list_scenes()[0].split == "validation"
     with pytest.raises(ValueError, match="v1, v2, preprocessed, auto"):
-        WaymoSource(tmp_path, opts, layout="tfrecord")
+        reader("waymo", tmp_path, layout="tfrecord")
 
 
 @pytest.mark.slow  # a Ray cluster start (~30 s on 2 shared cores)
@@ -257,7 +253,7 @@ def test_stored_pose_is_the_camera_at_its_principal_point_time():
 
 def test_scene_ref_of_unknown_camera_fails_with_its_reason(seg, tmp_path):
     wr.write_v1(tmp_path / "segment-a.tfrecord", seg)
-    src = WaymoSource(tmp_path, StaticOptions(WindowOptions(**RESOLUTION)), layout="v1", cameras=[3])
+    src = reader("waymo", tmp_path, layout="v1", cameras=[3])
     from pipeline.sources.base import SceneError
 
     with pytest.raises(SceneError, match="no calibration for camera 3"):
