@@ -44,11 +44,14 @@ def write(path: Path, frames: int, storage: str) -> Path:
 
 
 def config(root: Path, out: Path, workers: int, window: int, long_side: int) -> dict:
-    return {"output_dir": str(out), "num_workers": workers, "limit": None, "progress": False,
-            "resolution": {"long_side": long_side, "multiple": 14}, "shard": {"max_samples": 1, "jpeg_quality": 95},
-            "ray": {"address": None, "cpus_per_task": 1, "max_retries": 3, "object_store_memory": 300 * 2**20},
-            "dataset": {"name": "rosbag", "root": str(root), "splits": None, "chunk_windows": 1,
-                        "window": {"window_length": window, "min_window_frames": 12}, "alignment": {"mode": "pose"}}}
+    """`pipeline.preprocess dataset=rosbag` (conf/dataset/rosbag.yaml) with the benchmark's sizes."""
+    from pipeline.sources import job_config
+
+    cfg = job_config("rosbag", root, window_length=window, min_window_frames=12, chunk_windows=1)
+    cfg.update(output_dir=str(out), num_workers=workers, limit=None, progress=False,
+               resolution={"long_side": long_side, "multiple": 14}, shard={"max_samples": 1, "jpeg_quality": 95})
+    cfg["ray"].update(object_store_memory=300 * 2**20)
+    return cfg
 
 
 def child(args) -> None:

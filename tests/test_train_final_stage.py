@@ -10,7 +10,7 @@ import pytest
 from pipeline.job import run_job
 
 from . import fake_datasets as fd
-from .conftest import SIZE, job_config
+from .conftest import SIZE, dataset_section, job_config
 from .train_support import sample_shards, smoke_config
 
 GEO = {"depth", "camera", "scale"}
@@ -28,7 +28,7 @@ def root(tmp_path_factory):
     for i in range(2):
         fd.write_stereo4d(raw, f"clip{i}_1", fd.make_scene(num_frames=8, hw=(SIZE, SIZE), K=k, seed=10 + i), split="train")
     cfg = job_config(raw, root)
-    cfg["dataset"].update({"name": "stereo4d", "window_length": 8, "min_valid_points": 0})
+    cfg["dataset"] = dataset_section("stereo4d", raw, {"window_length": 8, "min_valid_points": 0})
     assert run_job(cfg, None).failed == 0
     return root
 
