@@ -126,8 +126,12 @@ def test_the_yaml_keys_and_the_readers_fields_match_one_to_one(name):
     assert sorted(yaml_keys(ds) - wanted) == [] and sorted(wanted - yaml_keys(ds)) == []
 
 
-def test_the_dense_rigid_reader_has_its_rigid_check():
+def test_the_dense_rigid_reader_has_its_rigid_check(tmp_path):
     assert "rigid_check" in yaml("vkitti2")
+    ds = {k: v for k, v in yaml("vkitti2").items() if k != "rigid_check"}
+    with pytest.raises(ConfigError, match=r"rigid_motion=auto needs the rigid_check: section \(conf/dataset/vkitti2.yaml\)"):
+        build_source({"resolution": RES, "dataset": dict(ds, root=str(tmp_path))})
+    assert build_source({"resolution": RES, "dataset": dict(ds, root=str(tmp_path), rigid_motion="off")}).options.rigid is None
 
 
 def test_the_settings_come_from_the_yaml(tmp_path):

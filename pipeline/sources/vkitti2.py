@@ -35,6 +35,7 @@ import numpy as np
 from PIL import Image
 
 from common import geometry as geo
+from common.cli import ConfigError
 from common.image_files import ImageReadError, read_image
 
 from ..shards import Sample
@@ -117,6 +118,9 @@ class VKitti2Source:
             raise ValueError(f"dataset.layout must be raw or preprocessed, got {layout!r}")
         if rigid_motion not in ("auto", "off", "require"):
             raise ValueError(f"dataset.rigid_motion must be auto, off or require, got {rigid_motion!r}")
+        if rigid_motion != "off" and options.rigid is None:
+            raise ConfigError(f"dataset.rigid_motion={rigid_motion} needs the rigid_check: section "
+                              "(conf/dataset/vkitti2.yaml)")
         self.root, self.options, self.layout = Path(root), options, layout
         self.split, self.splits = split, splits
         self.cameras = tuple(int(c) for c in cameras)
