@@ -23,7 +23,7 @@ from pipeline.sources import movi_f as mf
 from pipeline.sources import tfrecord as tfr
 from pipeline.sources.kubric_scene import KubricScene
 
-from .conftest import RESOLUTION
+from .conftest import reader
 from .fixtures.movi_f_record import MOVI_F_DIR, write_movi_f_tfds
 
 VALID_NAME = "movi_f-validation.tfrecord-00000-of-00001"
@@ -383,7 +383,7 @@ def test_config_chosen_from_what_is_there(tmp_path, capsys, root, data_dir):
     assert mf.choose_config(only / "movi_f") [0] == "128x128"
     assert mf.choose_config(only / "movi_f/128x128") == ("128x128", None)  # the path names it
     assert mf.choose_config(only / "movi_f/128x128/1.0.0") == ("128x128", None)
-    source = mf.MoviFSource(only, mf.KubricOptions(long_side=56, multiple=RESOLUTION["multiple"]), config=None)
+    source = reader("movi_f", only, long_side=56, config=None)
     refs = source.list_scenes()
     assert len(refs) == 1 and "using 128x128, the only configuration" in capsys.readouterr().out
     sample = next(source.convert(refs[0]))  # the tasks find the same configuration
@@ -399,7 +399,7 @@ def test_config_chosen_from_what_is_there(tmp_path, capsys, root, data_dir):
         mf.choose_config(several)
     with pytest.raises(mf.MoviFConfigError, match=r"'512x512' not found in .*several/movi_f, which holds "
                                                   r"128x128, 256x256; pass dataset.config=128x128, dataset.config=256x256"):
-        mf.MoviFSource(several, mf.KubricOptions(**RESOLUTION), config="512x512").list_scenes()
+        reader("movi_f", several, config="512x512").list_scenes()
     with pytest.raises(mf.MoviFConfigError, match=r"version '2.0.0' .* holds 1.0.0; pass dataset.version=1.0.0"):
         mf.find_movi_f_dir(several, "256x256", "2.0.0")
     with pytest.raises(mf.MoviFConfigError, match="no TFDS movi_f data under dataset.root"):
