@@ -53,7 +53,7 @@ def main() -> None:
         folder = write_scene(make_scene(200 + i, height=512, width=512), tmp / f"{i:05d}")
         scene = read_scene_folder(folder, f"{i:05d}", "train")
         sample = convert_kubric_scene(scene, options)
-        encoded = shards.encode_sample(sample)
+        encoded = shards.encode_sample(sample, job["shard"]["jpeg_quality"])
         size = sum(len(v) for k, v in encoded.items() if k != "__key__")
         parts = {"rgb": 0, "depth": 0, "other": 0}
         for k, v in encoded.items():

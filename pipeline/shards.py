@@ -176,7 +176,7 @@ def validate(sample: Sample) -> None:
                 raise SchemaError(f"{name} must have shape {shape}")
 
 
-def encode_sample(sample: Sample, jpeg_quality: int = 95) -> dict[str, bytes]:
+def encode_sample(sample: Sample, jpeg_quality: int) -> dict[str, bytes]:
     """Sample -> {member name: bytes} for a WebDataset TarWriter (plus `__key__`)."""
     validate(sample)
     depth_pngs, depth_params = encode_depth(sample.depth)

@@ -67,6 +67,7 @@ def raw_root(tmp_path_factory):
 # conf/preprocess.yaml, read once: the job configs below take its settings instead of repeating them.
 PREPROCESS = OmegaConf.to_container(OmegaConf.load(Path(__file__).resolve().parent.parent / "conf" / "preprocess.yaml"))
 RESOLUTION = PREPROCESS["resolution"]  # the window options built directly in tests take the job's resolution
+JPEG_QUALITY = PREPROCESS["shard"]["jpeg_quality"]  # what the job encodes shards with
 
 
 def job_config(root, out, **overrides) -> dict:

@@ -17,7 +17,7 @@ from pipeline import shards, synthetic
 from pipeline.sources.base import SceneError
 from pipeline.sources.kubric import convert_kubric_scene, read_scene_folder
 
-from .conftest import SIZE, reader
+from .conftest import JPEG_QUALITY, SIZE, reader
 
 OPTS = reader("kubric", long_side=SIZE).options  # conf/dataset/kubric.yaml's checks, at the test size
 
@@ -25,7 +25,7 @@ OPTS = reader("kubric", long_side=SIZE).options  # conf/dataset/kubric.yaml's ch
 @pytest.fixture(scope="module")
 def decoded(scene_dir):
     sample = convert_kubric_scene(read_scene_folder(scene_dir, "00003", "train"), OPTS)
-    return shards.decode_sample(shards.encode_sample(sample))
+    return shards.decode_sample(shards.encode_sample(sample, JPEG_QUALITY))
 
 
 @pytest.fixture(scope="module")
@@ -168,7 +168,7 @@ def test_resizing_keeps_tracks_and_cameras_consistent(scene_dir):
     assert sample.rgb.shape[1:3] == (518, 518)
     pm = sample.meta["pixel_map"]
     assert pm["sx"] == pytest.approx(518 / SIZE) and pm["ox"] == pytest.approx((518 / SIZE - 1) / 2)
-    d = shards.decode_sample(shards.encode_sample(sample))
+    d = shards.decode_sample(shards.encode_sample(sample, JPEG_QUALITY))
     tracks = shards.dense_tracks(d)
     # Frame-0 points project back onto their own pixel with frame 0's camera.
     uv, _ = geo.world_to_pixels(tracks[0], d["cam2world"][0].astype(np.float64), d["intrinsics"][0])

@@ -8,6 +8,8 @@ import pytest
 from pipeline import shards
 from pipeline.shards import Sample, SchemaError
 
+from .conftest import JPEG_QUALITY
+
 
 def make_sample(key="ds_scene_000", s=3, h=28, w=42, k=2):
     rng = np.random.default_rng(0)
@@ -26,7 +28,7 @@ def make_sample(key="ds_scene_000", s=3, h=28, w=42, k=2):
 
 def test_round_trip_keeps_everything():
     sample = make_sample()
-    decoded = shards.decode_sample(shards.encode_sample(sample))
+    decoded = shards.decode_sample(shards.encode_sample(sample, JPEG_QUALITY))
     assert decoded["meta"]["schema_version"] == shards.SCHEMA_VERSION
     assert decoded["meta"]["scale_factor"] == 2.0
     np.testing.assert_array_equal(decoded["instance_map"], sample.instance_map)
@@ -38,7 +40,7 @@ def test_round_trip_keeps_everything():
 
 def test_depth_code_relative_error_below_1e_4():
     sample = make_sample()
-    decoded = shards.decode_sample(shards.encode_sample(sample))
+    decoded = shards.decode_sample(shards.encode_sample(sample, JPEG_QUALITY))
     valid = sample.depth > 0
     rel = np.abs(decoded["depth"][valid] / sample.depth[valid] - 1)
     assert rel.max() < 1e-4
@@ -53,7 +55,7 @@ def test_sparse_tracks_round_trip():
     sample.instance_map = sample.instance_se3 = None
     sample.tracks = {"track_uv": rng.uniform(0, 40, (5, 2)), "track_xyz": rng.normal(size=(3, 5, 3)),
                      "track_valid": rng.random((3, 5)) > 0.5, "track_vis": rng.random((3, 5)) > 0.5}
-    decoded = shards.decode_sample(shards.encode_sample(sample))
+    decoded = shards.decode_sample(shards.encode_sample(sample, JPEG_QUALITY))
     for name, value in sample.tracks.items():
         np.testing.assert_allclose(decoded[name], value, atol=1e-6)
     assert decoded["track_valid"].dtype == bool
@@ -61,19 +63,19 @@ def test_sparse_tracks_round_trip():
 
 def test_dotted_keys_and_bad_shapes_are_refused():
     with pytest.raises(SchemaError, match="dot"):
-        shards.encode_sample(make_sample(key="a.b"))
+        shards.encode_sample(make_sample(key="a.b"), JPEG_QUALITY)
     bad = make_sample()
     bad.instance_se3 = bad.instance_se3[:, :1]
     with pytest.raises(SchemaError, match="instance_se3"):
-        shards.encode_sample(bad)
+        shards.encode_sample(bad, JPEG_QUALITY)
     bad = make_sample()
     bad.depth[1, 2, 3] = np.nan
     with pytest.raises(SchemaError, match="finite"):
-        shards.encode_sample(bad)
+        shards.encode_sample(bad, JPEG_QUALITY)
 
 
 def test_schema_version_is_checked():
-    raw = shards.encode_sample(make_sample())
+    raw = shards.encode_sample(make_sample(), JPEG_QUALITY)
     raw["meta.json"] = raw["meta.json"].replace(b'"schema_version": 1', b'"schema_version": 99')
     with pytest.raises(SchemaError, match="schema version 99"):
         shards.decode_sample(raw)
@@ -85,15 +87,15 @@ def test_iter_samples_reads_tars_and_folders(tmp_path):
     path = tmp_path / "split" / "x-000.tar"
     path.parent.mkdir()
     with wds.TarWriter(str(path)) as writer:
-        writer.write(shards.encode_sample(make_sample("ds_a_000")))
-        writer.write(shards.encode_sample(make_sample("ds_b_000")))
+        writer.write(shards.encode_sample(make_sample("ds_a_000"), JPEG_QUALITY))
+        writer.write(shards.encode_sample(make_sample("ds_b_000"), JPEG_QUALITY))
     keys = [s["__key__"] for s in shards.iter_samples(tmp_path)]
     assert keys == ["ds_a_000", "ds_b_000"]
     with tarfile.open(path) as tar:
         names = tar.getnames()
     assert "ds_a_000.rgb.000.jpg" in names and "ds_a_000.instance_se3.npy" in names
     assert not any(n.endswith((".pth", ".pickle", ".pyd")) for n in names)
-    np.load(io.BytesIO(shards.encode_sample(make_sample())["cam2world.npy"]), allow_pickle=False)
+    np.load(io.BytesIO(shards.encode_sample(make_sample(), JPEG_QUALITY)["cam2world.npy"]), allow_pickle=False)
 
 
 def test_shard_files_are_closed_when_read_or_dropped_and_bad_shards_raise(tmp_path):
@@ -104,8 +106,8 @@ def test_shard_files_are_closed_when_read_or_dropped_and_bad_shards_raise(tmp_pa
 
     for name in ("x-000.tar", "x-001.tar"):
         with wds.TarWriter(str(tmp_path / name)) as writer:
-            writer.write(shards.encode_sample(make_sample(f"{name[:5]}_a")))
-            writer.write(shards.encode_sample(make_sample(f"{name[:5]}_b")))
+            writer.write(shards.encode_sample(make_sample(f"{name[:5]}_a"), JPEG_QUALITY))
+            writer.write(shards.encode_sample(make_sample(f"{name[:5]}_b"), JPEG_QUALITY))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         assert len(list(shards.iter_raw_samples(tmp_path))) == 4
@@ -121,7 +123,7 @@ def test_shard_files_are_closed_when_read_or_dropped_and_bad_shards_raise(tmp_pa
 
 def test_dense_tracks_apply_instance_motion():
     sample = make_sample()
-    decoded = shards.decode_sample(shards.encode_sample(sample))
+    decoded = shards.decode_sample(shards.encode_sample(sample, JPEG_QUALITY))
     tracks = shards.dense_tracks(decoded)
     p0 = shards.frame0_points(decoded)
     m = decoded["instance_map"] == 1
@@ -131,7 +133,7 @@ def test_dense_tracks_apply_instance_motion():
 
 
 def test_decoding_a_subset_of_frames_matches_the_full_decode():
-    raw = shards.encode_sample(make_sample(s=3))
+    raw = shards.encode_sample(make_sample(s=3), JPEG_QUALITY)
     full = shards.decode_sample(raw)
     part = shards.decode_sample(raw, frames=[0, 2])
     for name in ("rgb", "depth", "intrinsics", "cam2world", "instance_se3"):
@@ -158,7 +160,7 @@ def _reference_depth(frames, params):
 def test_depth_table_decode_is_bit_identical_to_the_per_pixel_formula():
     sample = make_sample(s=4, h=30, w=44)
     sample.depth[1] = np.geomspace(0.05, 300.0, 30 * 44, dtype=np.float32).reshape(30, 44)  # wide range
-    raw = shards.encode_sample(sample)
+    raw = shards.encode_sample(sample, JPEG_QUALITY)
     meta = shards.decode_meta(raw)
     frames = [raw[f"depth.{t:03d}.png"] for t in range(4)]
     got = shards.decode_depth(frames, meta["depth_encoding"])
@@ -180,7 +182,7 @@ def test_rgb_decode_is_bit_identical_to_decode_image():
     rng = np.random.default_rng(3)
     sample = make_sample(s=2, h=42, w=56)
     sample.rgb = rng.integers(0, 256, sample.rgb.shape, dtype=np.uint8)  # noisy: every DCT path used
-    raw = shards.encode_sample(sample)
+    raw = shards.encode_sample(sample, JPEG_QUALITY)
     for t in range(2):
         got = shards.decode_rgb(raw[f"rgb.{t:03d}.jpg"])
         assert got.flags.c_contiguous and np.array_equal(got, decode_image(raw[f"rgb.{t:03d}.jpg"]))
@@ -189,7 +191,7 @@ def test_rgb_decode_is_bit_identical_to_decode_image():
 
 
 def test_decode_without_pixels_leaves_out_rgb_and_depth_only():
-    raw = shards.encode_sample(make_sample(s=3))
+    raw = shards.encode_sample(make_sample(s=3), JPEG_QUALITY)
     full = shards.decode_sample(raw, frames=[2, 0])
     bare = shards.decode_sample(raw, frames=[2, 0], pixels=False)
     assert set(full) - set(bare) == {"rgb", "depth"}

@@ -11,6 +11,7 @@ from common import geometry
 from train import data, targets
 from train.clips import ClipConfig, ColourJitter
 
+from .conftest import JPEG_QUALITY
 from .train_support import sample_shards
 
 KW = dict(clip_frames=(4, 6), stride_max=2, crop_sizes=[(56, 56), (42, 70)], zoom=(1.0, 1.3),
@@ -218,7 +219,7 @@ def test_decoding_only_the_clip_frames_gives_the_same_clip():
     cfg = CLIP_CFG
     spec = ClipSpec(frames=3, height=42, width=56)
     for sample in (dense, sparse):
-        raw = shard_io.encode_sample(sample)
+        raw = shard_io.encode_sample(sample, JPEG_QUALITY)
         for seed in range(6):  # several draws: different strides and (sparse) start frames
             full = make_clip(shard_io.decode_sample(raw), spec, np.random.default_rng(seed), cfg)
             part = make_clip_from_raw(raw, spec, np.random.default_rng(seed), cfg)
@@ -264,7 +265,7 @@ def test_fast_clip_path_is_bit_identical_to_the_old_decode_and_clip():
     cases = [(ClipSpec(3, 42, 56), {"zoom": (1.0, 1.0)}), (ClipSpec(4, 42, 56), {"zoom": (1.1, 1.5)}),
              (ClipSpec(3, 70, 112), {"zoom": (1.0, 1.3)})]  # the last one enlarges (bicubic, nearest depth)
     for sample in (dense, sparse):
-        raw = shard_io.encode_sample(sample)
+        raw = shard_io.encode_sample(sample, JPEG_QUALITY)
         old = _reference_decode(raw)
         for spec, zoom in cases:
             cfg = dataclasses.replace(CLIP_CFG, **zoom)
@@ -305,7 +306,7 @@ def test_collate_into_shared_memory_is_the_plain_collate():
 
     from .test_shards import make_sample
 
-    raw = shard_io.encode_sample(make_sample(s=4, h=56, w=84))
+    raw = shard_io.encode_sample(make_sample(s=4, h=56, w=84), JPEG_QUALITY)
     spec = ClipSpec(3, 42, 56)
     clips = [make_clip_from_raw(raw, spec, np.random.default_rng(i), ClipConfig.centre_crop(1024)) for i in range(2)]
     plain = collate(clips, 3, 42, 56, 16)
@@ -350,7 +351,7 @@ def test_clips_cut_from_one_kept_window_equal_fresh_clips_and_decode_each_frame_
     monkeypatch.setattr(clips_mod.shard_io, "decode_depth_codes",
                         lambda data, what="": calls.append(what) or real_depth(data, what))
     for sample in (make_sample(s=8, h=56, w=84), sparse):
-        raw = shard_io.encode_sample(sample)
+        raw = shard_io.encode_sample(sample, JPEG_QUALITY)
         kept = Window(raw, keep_frames=True)
         calls.clear()
         for seed in range(5):  # different lengths, strides, starts (sparse), crops and jitter
@@ -456,7 +457,7 @@ def test_uncapped_tracks_pad_to_the_batch_and_count_each_clip():
             sample.tracks["track_vis"][:] = False  # nothing visible at any clip start
         from pipeline import shards as shard_io
 
-        raw = shard_io.decode_sample(shard_io.encode_sample(sample))
+        raw = shard_io.decode_sample(shard_io.encode_sample(sample, JPEG_QUALITY))
         clips.append(make_clip(raw, spec, np.random.default_rng(seed), dataclasses.replace(CLIP_CFG, max_tracks=None), augment=False))
     n0 = clips[0]["track_count"]
     assert 0 < n0 <= 40 and clips[0]["track_uv"].shape == (n0, 2) and clips[1]["track_count"] == 0

@@ -9,7 +9,7 @@ from model import view
 from model.scene import load_scene
 from common import cli
 from common.drawing import base_colours
-from tests.conftest import SIZE
+from tests.conftest import JPEG_QUALITY, SIZE
 from tests.view_scenes import write_predictions, write_shard
 
 
@@ -131,7 +131,7 @@ def test_sparse_track_shards_keep_their_visibility(sources, tmp_path):
                            tracks={"track_uv": np.stack([cols, rows], 1) + 0.2, "track_xyz": xyz,
                                    "track_valid": valid, "track_vis": vis})
     with wds.TarWriter(str(tmp_path / "sparse.tar")) as writer:
-        writer.write(shards.encode_sample(sparse))
+        writer.write(shards.encode_sample(sparse, JPEG_QUALITY))
     sc = load_scene(tmp_path / "sparse.tar")
     np.testing.assert_array_equal(sc.track_pixels, rows * w + cols)
     np.testing.assert_array_equal(sc.track_vis, vis & valid)

@@ -12,7 +12,7 @@ from pipeline import shards
 from common.geometry import depth_points_in_world
 from pipeline.sources.kubric import convert_kubric_scene, read_scene_folder
 
-from .conftest import reader
+from .conftest import JPEG_QUALITY, reader
 
 
 def write_shard(scene_dir: Path, path: Path, size: int) -> dict:
@@ -22,7 +22,7 @@ def write_shard(scene_dir: Path, path: Path, size: int) -> dict:
     sample = convert_kubric_scene(read_scene_folder(scene_dir, "00003", "train"), reader("kubric", long_side=size).options)
     path.parent.mkdir(parents=True, exist_ok=True)
     with wds.TarWriter(str(path)) as writer:
-        writer.write(shards.encode_sample(sample))
+        writer.write(shards.encode_sample(sample, JPEG_QUALITY))
     return next(shards.iter_samples(path))
 
 
