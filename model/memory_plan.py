@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import itertools
 import json
 import os
 import weakref
@@ -55,6 +56,7 @@ class Measured:
     activations: int  # made outside backward and the optimizer: forward activations, inputs, targets, losses
     temp: int         # backward temporaries (gradients of activations)
     buffers: int      # module buffers
+    comm: int         # communication buffers: FSDP's gathered parameters and all-gather/reduce-scatter buffers, DDP's buckets
     peak: int
     flops: int
 
@@ -210,27 +212,45 @@ class LiveBytes:
     torch's MemTracker hooks every module (ModTracker) and, with non-reentrant activation
     checkpointing, the hooks it leaves on recomputed outputs keep them alive: its activations
     then grow from step to step (and its per-module peaks cost minutes for the giant). This
-    tracker has no module hooks: a storage is counted from the op that creates it until it is
-    freed. Its category is where it was created: in the optimizer's step (optimizer), in a
-    backward pass (temp, less what became a parameter's .grad: grads), otherwise activations
-    (forward, losses, inputs). Parameters and buffers are counted as they exist at the start.
+    tracker has no module hooks: a storage is counted from the op that creates it (or from the
+    start, for what exists then) until it is freed or resized (FSDP frees and re-gathers its
+    unsharded parameters by resizing their storage). Its category at the peak is, in this order:
+    communication buffer (comm: a collective's gathered output or reduce-scatter input, FSDP's
+    gathered parameters, DDP's buckets), one of the model's parameters (as it holds them at that
+    moment or at the start of the step: a DTensor's local shard under FSDP), their gradients or
+    the model's buffers, else where it was
+    created: in the optimizer's step (optimizer), in a backward pass (temp), otherwise
+    activations (forward, losses, inputs). `comm_bytes`: communication buffers the simulation
+    cannot create itself (DDP's buckets, train/parallel.py), alive throughout.
     """
 
-    def __init__(self, model, optimizer=None):
-        self.model, self.optimizer = model, optimizer
+    def __init__(self, model, comm_bytes: int = 0):
+        self.model, self.comm_bytes = model, int(comm_bytes)
         self.live: dict[int, tuple[int, str]] = {}
-        self.bytes = {"activations": 0, "temp": 0, "optimizer": 0}
-        self.static = {"params": _storage_bytes(model.parameters()), "buffers": _storage_bytes(model.buffers())}
-        states = [] if optimizer is None else [v for st in optimizer.state.values() for v in st.values()
-                                               if isinstance(v, torch.Tensor)]
-        self.bytes["optimizer"] = _storage_bytes(states)
-        self.seen = {_key(t) for t in [*model.parameters(), *model.buffers(), *states]}
+        self.bytes = {"existing": 0, "activations": 0, "temp": 0, "optimizer": 0, "comm": 0}
         self.in_step = False
         self.peak, self.at_peak, self.flops = 0, {}, 0
         self.handles = []
-        if optimizer is not None:
-            self.handles += [optimizer.register_step_pre_hook(lambda *a: self._step(True)),
-                             optimizer.register_step_post_hook(lambda *a: self._step(False))]
+        # each module's own parameter and buffer dicts, read at every new peak (model.parameters()
+        # walks the module tree each time); FSDP swaps entries in these same dicts
+        self.param_dicts = [m._parameters for m in model.modules()]
+        self.buffer_dicts = [m._buffers for m in model.modules()]
+        self.held = list(model.parameters())
+        for t in [*self.held, *model.buffers()]:
+            self.add(t, "existing")
+
+    def watch(self, optimizer) -> None:
+        """What `optimizer.step()` creates is optimizer state (or its temporaries)."""
+        self.handles += [optimizer.register_step_pre_hook(lambda *a: self._step(True)),
+                         optimizer.register_step_post_hook(lambda *a: self._step(False))]
+
+    def restart(self) -> None:
+        """Peak and FLOPs from here on (the last training step, the steady state: AdamW's states
+        exist, DDP has rebuilt its buckets, DTensor's sharding propagation is cached; on first
+        use it runs each op on whole-size fake tensors, which are no memory of the run)."""
+        self.peak, self.flops = -1, 0
+        self.held = list(self.model.parameters())
+        self.update_peak()
 
     def _step(self, inside: bool) -> None:
         self.in_step = inside
@@ -240,15 +260,35 @@ class LiveBytes:
             return "optimizer"
         return "temp" if torch._C._current_graph_task_id() != -1 else "activations"
 
-    def add(self, t: torch.Tensor) -> None:
-        st = t.untyped_storage()
+    def add(self, t: torch.Tensor, cat: str | None = None) -> None:
+        st = _storage(t)
         key = st._cdata
-        if key in self.live or key in self.seen:
+        if key in self.live:
             return
-        size, cat = int(st.nbytes()), self.category()
+        size, cat = int(st.nbytes()), cat or self.category()
         self.live[key] = (size, cat)
         self.bytes[cat] += size
         weakref.finalize(st, self.free, key)
+
+    def comm(self, t: torch.Tensor) -> None:
+        """`t`'s storage is a communication buffer from now on."""
+        self.add(t)
+        key = _key(t)
+        size, cat = self.live[key]
+        if cat != "comm":
+            self.bytes[cat] -= size
+            self.bytes["comm"] += size
+            self.live[key] = (size, "comm")
+
+    def resized(self, st: torch.UntypedStorage) -> None:
+        key = st._cdata
+        if key not in self.live:
+            self.live[key] = (0, self.category())
+            weakref.finalize(st, self.free, key)
+        size, cat = self.live[key]
+        self.bytes[cat] += int(st.nbytes()) - size
+        self.live[key] = (int(st.nbytes()), cat)
+        self.update_peak()
 
     def free(self, key: int) -> None:
         size, cat = self.live.pop(key, (0, None))
@@ -256,53 +296,97 @@ class LiveBytes:
             self.bytes[cat] -= size
 
     def total(self) -> int:
-        return sum(self.static.values()) + sum(self.bytes.values())
+        return sum(self.bytes.values()) + self.comm_bytes
 
     def update_peak(self) -> None:
         total = self.total()
         if total <= self.peak:
             return
-        grads = {}
-        for p in self.model.parameters():
-            if p.grad is not None:
-                st = p.grad.untyped_storage()
-                if st._cdata in self.live:
-                    grads[st._cdata] = self.live[st._cdata]
-        grad_bytes = sum(size for size, _ in grads.values())
-        by_cat = dict(self.bytes)
-        for size, cat in grads.values():
-            by_cat[cat] -= size
-        self.peak = total
-        self.at_peak = {**self.static, **by_cat, "grads": grad_bytes}
+        owned: dict[int, str] = {}
+        # the parameters as the model holds them now and between steps (FSDP swaps a group's
+        # shards out for its gathered parameters while it runs: the shards are still parameters)
+        for p in itertools.chain(self.held, *(d.values() for d in self.param_dicts)):
+            if p is not None:
+                owned[_key(p)] = "params"
+                if p.grad is not None:
+                    owned[_key(p.grad)] = "grads"
+        for b in itertools.chain.from_iterable(d.values() for d in self.buffer_dicts):
+            if b is not None:
+                owned[_key(b)] = "buffers"
+        by_cat = {**dict.fromkeys(("params", "grads", "buffers"), 0), **self.bytes}
+        by_cat["comm"] += self.comm_bytes
+        for key, owner in owned.items():
+            size, cat = self.live.get(key, (0, "comm"))
+            if cat != "comm":
+                by_cat[cat] -= size
+                by_cat[owner] += size
+        by_cat["activations"] += by_cat.pop("existing")  # what the model held at the start and no longer does
+        self.peak, self.at_peak = total, by_cat
 
     def close(self) -> None:
         for h in self.handles:
             h.remove()
 
 
+def _storage(t: torch.Tensor) -> torch.UntypedStorage:
+    """The storage behind `t`: a DTensor (FSDP's sharded parameters, their gradients and AdamW
+    states) is a wrapper without storage of its own; its local shard (`_local_tensor`, what
+    to_local() returns a view of, read without dispatching an op) has one."""
+    local = getattr(t, "_local_tensor", None)
+    return (t if local is None else local).untyped_storage()
+
+
 def _key(t: torch.Tensor) -> int:
-    return t.untyped_storage()._cdata
+    return _storage(t)._cdata
 
 
-def _storage_bytes(tensors) -> int:
-    sizes = {}
-    for t in tensors:
-        st = t.untyped_storage()
-        sizes[st._cdata] = int(st.nbytes())
-    return sum(sizes.values())
+# Collectives and the tensor argument each fills with gathered data or reads to reduce: those
+# storages are communication buffers (FSDP2's all-gather output and reduce-scatter input, DDP's
+# buckets it all-reduces). FSDP2 copies its all-gather output into each parameter's unsharded
+# storage with its own op, fsdp::split_with_sizes_copy (out=): the gathered parameters.
+_COMM_ARGUMENT = {"c10d::_allgather_base_": 0, "c10d::allgather_": 0, "c10d::allgather_into_tensor_coalesced_": 0,
+                  "c10d::_reduce_scatter_base_": 1, "c10d::reduce_scatter_": 1,
+                  "c10d::reduce_scatter_tensor_coalesced_": 1, "c10d::allreduce_": 0,
+                  "c10d::allreduce_coalesced_": 0, "fsdp::split_with_sizes_copy": "out"}
 
 
-def _tracking_mode(tracker: LiveBytes):
+@contextlib.contextmanager
+def _resizes_to(tracker: LiveBytes):
+    """Storage.resize_ reported to `tracker`: FSDP2 frees and re-allocates its unsharded
+    parameters that way, which no dispatch mode sees (torch's MemTracker patches it likewise)."""
+    resize = torch.UntypedStorage.resize_
+
+    def resize_(st, size):
+        out = resize(st, size)
+        tracker.resized(st)
+        return out
+
+    torch.UntypedStorage.resize_ = resize_
+    try:
+        yield
+    finally:
+        torch.UntypedStorage.resize_ = resize
+
+
+def _tracking_mode(tracker: LiveBytes, fake_mode=None):
     """A dispatch mode: each op's new storages to `tracker`, its FLOPs (torch's FLOP formulas,
     torch.utils.flop_counter) to `tracker.flops`. Not FlopCounterMode itself: its module tracker
-    hooks keep checkpoint-recomputed outputs alive, as MemTracker's do."""
-    from torch.utils._python_dispatch import TorchDispatchMode
+    hooks keep checkpoint-recomputed outputs alive, as MemTracker's do. `fake_mode`: the
+    simulation's FakeTensorMode (None: real tensors); ops under any other fake mode are DTensor's
+    sharding propagation (output shapes on throwaway fake tensors), no memory of the run."""
+    from torch._guards import active_fake_mode
+    from torch.utils._python_dispatch import TorchDispatchMode, is_traceable_wrapper_subclass_type
     from torch.utils._pytree import tree_flatten
     from torch.utils.flop_counter import flop_registry
 
     class Track(TorchDispatchMode):
         def __torch_dispatch__(self, func, types, args=(), kwargs=None):
             kwargs = kwargs or {}
+            if any(is_traceable_wrapper_subclass_type(t) for t in types):
+                # A DTensor op: DTensor runs it as ops on local shards, which come back here
+                return NotImplemented
+            if active_fake_mode() is not fake_mode:
+                return func(*args, **kwargs)
             count = flop_registry.get(func._overloadpacket)
             if count is None and func.namespace == "aten" and torch._C._dispatch_has_kernel_for_dispatch_key(
                     func.name(), "CompositeImplicitAutograd"):
@@ -318,26 +402,32 @@ def _tracking_mode(tracker: LiveBytes):
             for t in tree_flatten(out)[0]:
                 if isinstance(t, torch.Tensor) and t.layout == torch.strided:
                     tracker.add(t)
+            where = _COMM_ARGUMENT.get(func.name(), "output" if func.namespace == "_c10d_functional" else None)
+            if where is not None:
+                buffers = out if where == "output" else kwargs.get(where) if isinstance(where, str) else args[where]
+                for t in tree_flatten(buffers)[0]:
+                    if isinstance(t, torch.Tensor) and t.layout == torch.strided:
+                        tracker.comm(t)
             tracker.update_peak()
             return out
 
     return Track()
 
 
-def measure(run: Callable[[], None], model, optimizer=None, mode=None) -> Measured:
-    """Run `run()` under the LiveBytes tracker (the model's parameters and buffers and the
-    optimizer's states counted from the start) and a FLOP counter; the peak by category. `mode`:
-    the FakeTensorMode the model was built in (None: real tensors)."""
-    tracker = LiveBytes(model, optimizer)
+def measure(run: Callable[[LiveBytes], None], model, mode=None, comm_bytes: int = 0) -> Measured:
+    """Run `run(tracker)` under the LiveBytes tracker (the model's parameters and buffers counted
+    from the start; `run` calls `tracker.watch(optimizer)` once it builds one) and a FLOP counter;
+    the peak by category. `mode`: the FakeTensorMode the model was built in (None: real tensors).
+    `comm_bytes`: communication buffers alive throughout that the run does not create (LiveBytes)."""
+    tracker = LiveBytes(model, comm_bytes)
     ctx = mode if mode is not None else contextlib.nullcontext()
     try:
-        with ctx, _tracking_mode(tracker):
-            run()
+        with ctx, _resizes_to(tracker), _tracking_mode(tracker, mode):
+            run(tracker)
     finally:
         tracker.close()
     b = tracker.at_peak
-    return Measured(params=b.get("params", 0), grads=b.get("grads", 0), optimizer=b.get("optimizer", 0),
-                    activations=b.get("activations", 0), temp=b.get("temp", 0), buffers=b.get("buffers", 0),
+    return Measured(**{k: b.get(k, 0) for k in ("params", "grads", "optimizer", "activations", "temp", "buffers", "comm")},
                     peak=tracker.peak, flops=tracker.flops)
 
 
@@ -359,12 +449,12 @@ def inference_pass(model_cfg: Mapping, frames: int, height: int, width: int, pre
         model.eval()
         emulate_gpu_autocast(model, precision)
 
-        def run():
+        def run(_tracker):
             with torch.inference_mode():
                 images = torch.zeros(1, frames, 3, height, width, device=device)
                 model(images)
 
-        return measure(run, model, mode=mode)
+        return measure(run, model, mode)
 
 
 def plan_inference(model_cfg: Mapping, frames: int, height: int, width: int, precision: str) -> InferencePlan:
@@ -419,7 +509,7 @@ def code_version() -> str:
     """A hash of the code a plan runs (model/ and the training objective), so an edit re-plans."""
     h = hashlib.sha256(torch.__version__.encode())
     train = MODEL_DIR.parent / "train"
-    for path in sorted(MODEL_DIR.glob("*.py")) + [train / n for n in ("losses.py", "objective.py", "optim.py", "plan.py")]:
+    for path in sorted(MODEL_DIR.glob("*.py")) + [train / n for n in ("losses.py", "objective.py", "optim.py", "parallel.py", "plan.py")]:
         if path.exists():
             h.update(path.read_bytes())
     return h.hexdigest()[:16]

@@ -2,6 +2,7 @@
 the same code gives (within 5 %), and the commands refuse a run that does not fit before it starts."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -21,9 +22,12 @@ ROOT = Path(__file__).resolve().parent.parent
 TOLERANCE = 0.05  # the issue's bar: simulated peak within 5 % of the real run's
 
 
-@pytest.fixture(autouse=True)
-def plan_cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("SM4RT_PLAN_CACHE", str(tmp_path / "plan-cache"))
+@pytest.fixture(autouse=True, scope="module")
+def plan_cache(tmp_path_factory):
+    """One plan cache for the module: a configuration two tests plan is simulated once."""
+    with pytest.MonkeyPatch.context() as mpatch:
+        mpatch.setenv("SM4RT_PLAN_CACHE", str(tmp_path_factory.mktemp("plan-cache")))
+        yield
 
 
 def model_node(name: str) -> dict:
@@ -49,14 +53,27 @@ def close(fake: int, real: int) -> bool:
     return abs(fake - real) <= TOLERANCE * real
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("stage", ["III"])  # stage I: the giant-cut test below
-def test_fake_training_step_peak_equals_real_tiny(stage):
-    cfg = train_cfg(stage, model_node("tiny"))
+TINY_CLIP = (2, 28, 42)
+
+
+@pytest.fixture(scope="module")
+def tiny_iii(plan_cache) -> dict:
+    """The tiny model's stage III (everything trains, bf16 regions) at 2 x 28 x 42, planned
+    (fake tensors, through the plan cache) with and without activation checkpointing, and run for
+    real with it."""
+    cfg = train_cfg("III", model_node("tiny"))
     st = cfg["stages"][0]
-    fake = plan.simulate_stage(cfg, st, 2, 28, 42, checkpointing=stage == "III", fake=True)
-    real = plan.simulate_stage(cfg, st, 2, 28, 42, checkpointing=stage == "III", fake=False)
-    assert real.peak > 0 and real.optimizer > 0  # the second step: AdamW's states exist
+    runs = {}
+    runs["on"] = plan.plan_stage(cfg, st, 1, True, TINY_CLIP)["rank"]
+    runs["off"] = plan.plan_stage(cfg, st, 1, False, TINY_CLIP)["rank"]
+    runs["real"] = plan.RankPlan.of(plan.simulate_stage(cfg, st, *TINY_CLIP, checkpointing=True, fake=False))
+    return runs
+
+
+@pytest.mark.slow
+def test_fake_training_step_peak_equals_real_tiny(tiny_iii):
+    fake, real = tiny_iii["on"], tiny_iii["real"]
+    assert real.peak > 0 and real.optimizer > 0  # the last of two steps: AdamW's states exist
     assert close(fake.peak, real.peak), (fake, real)
     assert fake.flops == real.flops
 
@@ -73,18 +90,19 @@ def test_fake_inference_peak_equals_real_giant_cut():
 @pytest.mark.slow
 def test_fake_training_step_peak_equals_real_giant_cut():
     cfg = train_cfg("I", giant_cut())  # stage I: frozen trunk, the giant motion modules train
+    # fp32: CPU matmuls in bf16 at the giant's widths cost a minute here; the bf16 regions are
+    # the tiny model's and the giant-cut inference test's
+    cfg["trainer"] = {**cfg["trainer"], "bf16": False}
     st = cfg["stages"][0]
-    fake = plan.simulate_stage(cfg, st, 2, 28, 42, checkpointing=False, fake=True)
-    real = plan.simulate_stage(cfg, st, 2, 28, 42, checkpointing=False, fake=False)
+    fake = plan.simulate_stage(cfg, st, *TINY_CLIP, checkpointing=False, fake=True)
+    real = plan.simulate_stage(cfg, st, *TINY_CLIP, checkpointing=False, fake=False)
+    assert real.params > 2 ** 30 and real.optimizer > 2 ** 30  # giant widths: GBs of weights and AdamW state
     assert close(fake.peak, real.peak), (fake, real)
 
 
-def test_activation_checkpointing_lowers_the_planned_activations():
-    cfg = train_cfg("III", model_node("tiny"))
-    st = cfg["stages"][0]
-    off = plan.simulate_stage(cfg, st, 4, 56, 84, checkpointing=False)
-    on = plan.simulate_stage(cfg, st, 4, 56, 84, checkpointing=True)
-    assert on.peak < off.peak
+def test_activation_checkpointing_lowers_the_planned_activations(tiny_iii):
+    on, off = tiny_iii["on"], tiny_iii["off"]
+    assert on.activations < off.activations and on.peak < off.peak
     assert on.flops > off.flops  # the recomputed forward is counted
 
 
@@ -96,14 +114,89 @@ def test_stage_choice_and_trainer_override():
     assert plan.stage_checkpointing(forced, forced["stages"][0]) is False
 
 
-def test_per_rank_ddp_adds_buckets_fsdp_shards():
-    m = mp.Measured(params=800, grads=800, optimizer=1600, activations=1000, temp=0, buffers=0,
-                    peak=4200, flops=1)
-    ddp = plan.per_rank(m, trainable_bytes=800, largest_block_bytes=10, world=8, parallel="ddp")
-    assert ddp.peak == 5000 and ddp.buffers == 800
-    fsdp = plan.per_rank(m, trainable_bytes=800, largest_block_bytes=10, world=8, parallel="fsdp")
-    assert (fsdp.params, fsdp.grads, fsdp.optimizer) == (100, 100, 200)
-    assert fsdp.peak == 1000 + 400 + 20
+def parallel_cfg(kind: str) -> dict:
+    """The tiny model's stage I (trunk frozen and gathered, motion modules trained and reduced)
+    under `kind`, as the CLI test below composes it too (one cached plan for both)."""
+    return plan.compose_train(["curriculum=smoke", "stage=I", "model=tiny", "trainer.threads=null",
+                               f"trainer.parallel={kind}"])
+
+
+def _ranks_worker(rank, world, port, out):
+    """One of two gloo CPU ranks: the step as the trainer runs it under DDP and under FSDP, on
+    real tensors measured with the plan's tracker; DDP's own buckets; on rank 1, the plan made
+    inside this process group (as the trainer's refusal under torchrun makes it)."""
+    import torch
+    import torch.distributed as dist
+
+    from model import build_model
+    from train import distributed, parallel
+    from train.config import StageConfig
+    from train.trainer import freeze_for_stage
+
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    torch.set_num_threads(1)
+    distributed.setup("cpu")
+    result = {}
+    for kind in ("ddp", "fsdp"):
+        cfg = parallel_cfg(kind)
+        real = plan.simulate_stage(cfg, cfg["stages"][0], *TINY_CLIP, checkpointing=False, world=world, fake=False)
+        result[kind] = dataclasses.asdict(real)
+    cfg = parallel_cfg("ddp")
+    model = build_model(cfg["model"])
+    freeze_for_stage(model, StageConfig.from_node(cfg["stages"][0]))
+    ddp = parallel.wrap_model(model, "ddp", torch.device("cpu"))
+    result["ddp_buckets"] = [int(b) for b in ddp._get_ddp_logging_data()["bucket_sizes"].split(", ")]
+    result["modelled_buckets"] = parallel.ddp_buckets(model)
+    if rank == 1:
+        cfg = parallel_cfg("fsdp")
+        result["planned_fsdp"] = dataclasses.asdict(plan.simulate_stage(cfg, cfg["stages"][0], *TINY_CLIP,
+                                                                        checkpointing=False, world=world))
+        result["group_after"] = [dist.get_backend(), dist.get_world_size()]
+    (out / f"rank{rank}.json").write_text(json.dumps(result))
+    distributed.teardown()
+
+
+@pytest.mark.slow
+def test_planned_ddp_and_fsdp_ranks_equal_real_two_rank_runs(tmp_path):
+    """The plan's rank of world=2 (FSDP: the trainer's fully_shard on fake tensors under a fake
+    process group; DDP: the step unwrapped plus its modelled buckets) against two real gloo ranks
+    of the same step, measured with the same tracker: peak and communication buffers within 5 %."""
+    import socket
+
+    import torch.distributed as dist
+    import torch.multiprocessing as tmp
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    ranks = tmp.start_processes(_ranks_worker, args=(2, port, tmp_path), nprocs=2, join=False, start_method="spawn")
+    planned = {}
+    for kind in ("ddp", "fsdp"):  # meanwhile, here: no process group
+        cfg = parallel_cfg(kind)
+        planned[kind] = plan.plan_stage(cfg, cfg["stages"][0], 2, False, TINY_CLIP)["rank"]
+    assert not dist.is_initialized()  # the fake process group is gone
+    while not ranks.join():
+        pass
+    results = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in range(2)]
+    for kind, rank in planned.items():
+        for r in results:
+            real = plan.RankPlan.of(mp.Measured(**r[kind]))
+            assert close(rank.peak, real.peak), (kind, rank, real)
+            assert rank.flops == real.flops
+    for r in results:  # FSDP's gathered parameters and reduce-scatter buffers at the peak
+        real = plan.RankPlan.of(mp.Measured(**r["fsdp"]))
+        assert real.buffers > 0 and close(planned["fsdp"].buffers, real.buffers), (planned["fsdp"], real)
+    # (A real DDP's buckets are in its peak, but filed as activations there: the tracker knows a
+    # bucket by its all-reduce, and the buckets DDP rebuilds in the last step's forward are
+    # all-reduced only after that step's peak. Their size is held to the reducer's below.)
+    fsdp, ddp = planned["fsdp"], planned["ddp"]
+    assert fsdp.params < 0.6 * ddp.params and fsdp.optimizer < 0.6 * ddp.optimizer  # sharded over 2 ranks
+    # DDP's reducer, built for real: the buckets parallel.ddp_buckets predicts, one for one
+    assert results[0]["ddp_buckets"] == results[0]["modelled_buckets"] and ddp.buffers == sum(results[0]["ddp_buckets"])
+    # planned inside a gloo group of its own: in a fresh process, the same rank, the group untouched
+    assert plan.RankPlan.of(mp.Measured(**results[1]["planned_fsdp"])) == fsdp
+    assert results[1]["group_after"] == ["gloo", 2]
 
 
 def test_check_fits_message_names_peak_memory_and_fix():
@@ -116,18 +209,19 @@ def test_check_fits_message_names_peak_memory_and_fix():
     mp.check_fits(40 * mp.GIB, 48 * mp.GIB, "stage III", None, {"context_gib": 1.5, "fragmentation": 0.1})
 
 
-def test_check_training_refuses_and_passes():
-    cfg = train_cfg("I", model_node("tiny"))
+def test_check_training_refuses_and_passes(tiny_iii):
+    cfg = train_cfg("III", model_node("tiny"))  # stage III with checkpointing at 2 x 28 x 42: tiny_iii's plan, cached
     cfg["data"] = {**cfg["data"], "clip_frames": [2, 2], "crop_sizes": [[28, 42]]}
     small = {**cfg, "plan": {"check": True, "gpu": "rtx5880", "memory_gib": 1.5}}  # all of it the headroom's context
-    with pytest.raises(mp.DoesNotFit, match="stage I at its largest clip 2x28x42"):
+    with pytest.raises(mp.DoesNotFit, match="stage III at its largest clip 2x28x42"):
         plan.check_training(small, "cpu")
     plan.check_training({**cfg, "plan": {"check": True, "gpu": "rtx5880", "memory_gib": None}}, "cpu")
     plan.check_training({**small, "plan": {**small["plan"], "check": False}}, "cpu")  # plan.check=false skips
     plan.check_training({**cfg, "plan": {"check": True, "gpu": None, "memory_gib": None}}, "cpu")  # CPU, no GPU named
 
 
-def test_inference_plan_is_cached(tmp_path):
+def test_inference_plan_is_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("SM4RT_PLAN_CACHE", str(tmp_path / "own-cache"))  # counted from empty
     cfg = model_node("tiny")
     first = mp.plan_inference(cfg, 2, 28, 42, "bf16")
     files = list(mp.cache_dir().glob("*.json"))
@@ -139,15 +233,20 @@ def test_inference_plan_is_cached(tmp_path):
 
 
 def test_plan_cli_json(tmp_path, capsys):
+    import torch.distributed as dist
+
     out = tmp_path / "plan.json"
-    plan.main(["curriculum=smoke", "stage=I", "model=tiny", "world=2", "gpu=h100", f"out={out}"])
+    # FSDP on 2 ranks: fully_shard under a fake process group of 2, in this process, and gone after
+    plan.main(["curriculum=smoke", "stage=I", "model=tiny", "trainer.parallel=fsdp", "world=2", "gpu=h100",
+               "data.clip_frames=[2,2]", "data.crop_sizes=[[28,42]]", f"out={out}"])
+    assert not dist.is_initialized()
     printed = capsys.readouterr().out
     assert "NVIDIA H100" in printed and "stage" in printed
     result = json.loads(out.read_text())
     assert set(result["per_rank_gib"]) == {"params", "grads", "optimizer", "activations", "buffers", "peak"}
     assert result["gpu"]["name"] == "h100" and result["fits"] is True and result["suggestion"] is None
     assert result["step_seconds"]["I"] > 0 and result["clips_per_second"]["I"] > 0 and result["hours"]["I"] > 0
-    assert result["per_rank_gib"]["buffers"] > 0  # DDP's buckets on 2 ranks
+    assert result["per_rank_gib"]["buffers"] > 0  # FSDP's gathered parameters and reduce-scatter buffers
     stage = result["stages"][0]
     assert stage["per_rank_gib"]["peak"] == result["per_rank_gib"]["peak"] and stage["activation_checkpointing"] is False
 
@@ -209,6 +308,7 @@ def test_trainer_refuses_before_the_first_step(tmp_path, tmp_path_factory):
     run_dir = tmp_path / "run"
     # real shards (the data root is checked first, issue 27), then the plan refuses before any step
     cmd = [sys.executable, "-m", "train.run", "curriculum=smoke", f"data.root={shards}", "data.sample=null",
+           "data.clip_frames=[2,2]", "data.crop_sizes=[[28,42]]",
            f"run_dir={run_dir}",
            "plan.gpu=rtx5880", "plan.memory_gib=1.5", "validation.enabled=false", "trainer.tensorboard=false"]
     env = {**os.environ, "PYTHONPATH": str(ROOT), "SM4RT_PLAN_CACHE": str(tmp_path / "cache")}
@@ -216,7 +316,7 @@ def test_trainer_refuses_before_the_first_step(tmp_path, tmp_path_factory):
     assert refused.returncode == 2, refused.stderr
     lines = refused.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), refused.stderr  # one line, no traceback
-    assert "stage I at its largest clip 6x56x56: planned peak" in lines[0]
+    assert "stage I at its largest clip 2x28x42: planned peak" in lines[0]
     assert "does not fit this GPU's 1.5 GiB" in lines[0]
     assert not (run_dir / "checkpoints").exists() or not any((run_dir / "checkpoints").iterdir())
 

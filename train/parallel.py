@@ -2,7 +2,9 @@
 (`torch.distributed.fsdp.fully_shard`: parameters, gradients and AdamW states sharded over the
 ranks, each group of weights gathered only while it runs).
 
-`wrap_model` is what the trainer (and the memory planner) call; the rest are the few places
+`wrap_model` is what the trainer and the memory planner (train/plan.py, on fake tensors under a
+fake process group) call; `ddp_buckets` is how the planner sizes DDP's buckets, which cannot be
+built on fake tensors; the rest are the few places
 where the two differ: gradient sync during accumulation, the gradient norm, whether a model is
 sharded, and its whole state dict for exports. Checkpoints of sharded models are in
 train/checkpointing.py (torch.distributed.checkpoint).
@@ -17,6 +19,9 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel as DDP
 
 PARALLEL = ("ddp", "fsdp")
+# How wrap_model builds DDP, in one place: ddp_buckets models the buckets from the same values.
+# DDP's defaults, written out: 25 MiB buckets (after a 1 MiB first one), gradients not bucket views.
+DDP_OPTIONS = {"bucket_cap_mb": None, "gradient_as_bucket_view": False}
 
 
 def fsdp_units(model: nn.Module) -> list[nn.Module]:
@@ -31,9 +36,13 @@ def fsdp_units(model: nn.Module) -> list[nn.Module]:
 
 
 def _mesh(device: torch.device):
+    from torch._subclasses.fake_tensor import unset_fake_temporarily
     from torch.distributed.device_mesh import init_device_mesh
 
-    return init_device_mesh(device.type, (dist.get_world_size(),))
+    # The mesh's rank map is a real tensor that it reads (tolist), also when the memory planner
+    # (train/plan.py) wraps a model under FakeTensorMode; outside that mode this changes nothing.
+    with unset_fake_temporarily():
+        return init_device_mesh(device.type, (dist.get_world_size(),))
 
 
 def wrap_model(model: nn.Module, parallel: str, device: torch.device,
@@ -53,7 +62,7 @@ def wrap_model(model: nn.Module, parallel: str, device: torch.device,
         return model
     if parallel == "ddp":
         return DDP(model, device_ids=[device.index] if device.type == "cuda" else None,
-                   find_unused_parameters=find_unused_parameters)
+                   find_unused_parameters=find_unused_parameters, **DDP_OPTIONS)
     from torch.distributed.fsdp import MixedPrecisionPolicy, fully_shard
 
     mesh = _mesh(device)
@@ -62,6 +71,37 @@ def wrap_model(model: nn.Module, parallel: str, device: torch.device,
         fully_shard(unit, mesh=mesh, mp_policy=policy)
     fully_shard(model, mesh=mesh, mp_policy=policy)
     return model
+
+
+def ddp_buckets(model: nn.Module, find_unused_parameters: bool = False) -> list[int]:
+    """Bytes of each gradient bucket DDP's reducer allocates for `model` as `wrap_model` builds
+    it (DDP_OPTIONS), without building DDP: its trainable parameters, in DDP's order, grouped by
+    DDP's own assignment (torch.distributed._compute_bucket_assignment_by_size under the
+    first-bucket and bucket_cap_mb limits DDP computes from those options). Each bucket is one
+    flat buffer of its parameters' dtype alive as long as DDP is, so the sum is one copy of the
+    trainable parameters; the limits only decide how it is split. With gradient_as_bucket_view
+    off (DDP_OPTIONS) the .grad tensors stay separate: the buckets come on top of them.
+
+    The memory planner (train/plan.py) needs this because DDP cannot be built on fake tensors:
+    its constructor's _verify_params_across_processes reads the parameters' data in C++ (fails:
+    "The tensor has a non-zero number of elements, but its data is not allocated yet"), and past
+    that check the reducer's all-reduce on torch's fake process group returns a future without a
+    tensor (INTERNAL ASSERT in c10d/comm.cpp: "expected the hook result is either a Tensor or a
+    TensorList found None"). tests/test_plan.py holds the result to a real two-rank DDP."""
+    from torch.nn.parallel.distributed import _BucketCapacityConfig
+
+    seen, params = set(), []
+    for module in model.modules():  # DDP's _build_params_for_reducer: module order, shared ones once
+        for p in module.parameters(recurse=False):
+            if p.requires_grad and id(p) not in seen:
+                seen.add(id(p))
+                params.append(p)
+    if not params:
+        return []
+    config = _BucketCapacityConfig.create(DDP_OPTIONS["bucket_cap_mb"], None, use_python_reducer=False)
+    limits, _ = config.compute_bucket_size_limits(static_graph=False, find_unused_parameters=find_unused_parameters)
+    buckets, _ = dist._compute_bucket_assignment_by_size(params, limits, [False] * len(params))
+    return [sum(params[i].numel() * params[i].element_size() for i in bucket) for bucket in buckets]
 
 
 def is_sharded(model) -> bool:

@@ -19,6 +19,7 @@ bf16 peak x conf/plan.yaml `mfu`); communication is assumed hidden behind comput
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import sys
@@ -33,7 +34,7 @@ from model.memory_plan import GIB, Measured
 from common import cli
 
 from . import config as train_config
-from . import objective, optim, targets
+from . import objective, optim, parallel, targets
 
 PLAN_KEYS = ("gpu", "world", "mode", "frames", "height", "width", "benchmark", "out", "precision")
 
@@ -87,10 +88,61 @@ def _on_device(tg: dict, batch: int, mode, device: str = "cpu") -> dict:
 
 
 def simulate_stage(cfg: dict, stage: dict, frames: int, height: int, width: int, checkpointing: bool,
-                   fake: bool = True, steps: int = 2, device: str = "cpu") -> Measured:
-    """`steps` optimiser steps of `stage` (a resolved stage node) on one rank at this clip size;
-    the peak by category over all of them and the FLOPs of one step. `device` (real tensors
-    only): where the real run happens (perf/plan_vs_gpu.py runs it on a GPU)."""
+                   world: int = 1, fake: bool = True, steps: int = 2, device: str = "cpu") -> Measured:
+    """`steps` optimiser steps of `stage` (a resolved stage node) on one rank of `world` at this
+    clip size, wrapped as the trainer wraps it (train/parallel.py, `trainer.parallel`); the peak
+    by category and the FLOPs of the last step (LiveBytes.restart).
+
+    Fake (the plan): FSDP runs for real on fake tensors under torch's fake process group of
+    `world` ranks (this process as rank 0: fake_group); DDP cannot be built on fake tensors, so
+    its buckets are modelled from DDP's own settings (parallel.ddp_buckets) and the step runs
+    unwrapped. Real (fake=False, the tests' and perf/plan_vs_gpu.py's reference): the wrapping
+    uses the process group this process is in, of size `world` (none: world=1); `device`: where
+    the real run happens."""
+    import torch.distributed as dist
+
+    parallel_ = str(cfg["trainer"]["parallel"])
+    grouped = dist.is_available() and dist.is_initialized()
+    group = dist.get_world_size() if grouped else 1
+    if not fake and group != world:
+        raise ValueError(f"a real run of world={world} needs a process group of that size (this process: {group})")
+    if fake and parallel_ == "fsdp" and world > 1:
+        if grouped:
+            # The caller has its own process group (the trainer's refusal under torchrun): a fake
+            # one of `world` ranks cannot be made beside it, and swapping the caller's out would
+            # be unsafe for its other threads; a fresh interpreter has none.
+            return _in_fresh_process(cfg, stage, frames, height, width, checkpointing, world, steps)
+        with fake_group(world):
+            return _simulate(cfg, stage, frames, height, width, checkpointing, True, steps, device)
+    return _simulate(cfg, stage, frames, height, width, checkpointing, fake, steps, device,
+                     modelled_ddp=fake and parallel_ == "ddp" and world > 1)
+
+
+@contextlib.contextmanager
+def fake_group(world: int):
+    """This process as rank 0 of `world` under torch's fake process group (the "fake" backend of
+    torch.testing._internal.distributed.fake_pg, built into c10d: collectives return at once, which
+    on fake tensors is all they need to do), torn down after."""
+    import torch.distributed as dist
+
+    dist.init_process_group("fake", rank=0, world_size=world)
+    try:
+        yield
+    finally:
+        dist.destroy_process_group()
+
+
+def _in_fresh_process(*args) -> Measured:
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        return pool.apply(simulate_stage, args[:7], {"fake": True, "steps": args[7]})
+
+
+def _simulate(cfg: dict, stage: dict, frames: int, height: int, width: int, checkpointing: bool, fake: bool,
+              steps: int, device: str, modelled_ddp: bool = False) -> Measured:
+    """The step as Trainer.run_stage / train_step run it, under the tracker from the model's
+    build on (wrapping and optimizer included: what FSDP and DDP allocate is counted)."""
     from .trainer import freeze_for_stage, uses_scene_heads
 
     st = train_config.StageConfig.from_node(stage)
@@ -102,31 +154,37 @@ def simulate_stage(cfg: dict, stage: dict, frames: int, height: int, width: int,
     tg_real = dense_clip_targets(frames, height, width)
     weights = st.loss
     scene_heads = uses_scene_heads(st)
+    find_unused = bool(tcfg["find_unused_parameters"])
     with mp.simulation(fake) as mode:
         model = mp.build(mcfg, mode, device)
         mp.emulate_gpu_autocast(model, precision)
         frozen = freeze_for_stage(model, st)
-        trainable = [p for p in model.parameters() if p.requires_grad]
-        opt = optim.build_optimizer(model, st.lr_max, st.weight_decay, tuple(tcfg["betas"]))
+        buckets = sum(parallel.ddp_buckets(model, find_unused)) if modelled_ddp else 0
+        kind = "ddp" if modelled_ddp else str(tcfg["parallel"])  # modelled DDP: wrap_model is not called
 
-        def run():
-            for _ in range(steps):
+        def run(tracker):
+            net = model if modelled_ddp else parallel.wrap_model(model, kind, torch.device(device), find_unused)
+            trainable = [p for p in model.parameters() if p.requires_grad]  # after wrapping: FSDP replaces them
+            opt = optim.build_optimizer(model, st.lr_max, st.weight_decay, tuple(tcfg["betas"]))
+            tracker.watch(opt)
+            for step in range(steps):
+                if step == steps - 1:
+                    tracker.restart()  # the peak and FLOPs of the last step
                 optim.set_train_mode(model, frozen)
                 opt.zero_grad(set_to_none=True)
-                for _ in range(accumulation):
+                for i in range(accumulation):
                     tg = _on_device(tg_real, batch, mode, device)
                     images = torch.zeros(batch, frames, 3, height, width, device=device)
-                    out = model(images, points0=tg["points0"] if st.points0 == "gt" else None, scene_heads=scene_heads)
-                    loss, _ = objective.compute(out, tg, weights)
-                    (loss / accumulation).backward()
+                    with parallel.grad_sync(net, last=i == accumulation - 1):
+                        out = net(images, points0=tg["points0"] if st.points0 == "gt" else None, scene_heads=scene_heads)
+                        loss, _ = objective.compute(out, tg, weights)
+                        (loss / accumulation).backward()
                     # no `del`: as in Trainer.train_step, the outputs, loss and targets of the last
                     # micro-batch stay alive through the gradient clipping and the optimiser step
-                torch.nn.utils.clip_grad_norm_(trainable, float(tcfg["grad_clip"]))
+                parallel.clip_grad_norm(trainable, float(tcfg["grad_clip"]))
                 opt.step()
 
-        m = mp.measure(run, model, opt, mode)
-    m.flops //= steps
-    return m
+        return mp.measure(run, model, mode, comm_bytes=buckets)
 
 
 # ---------------------------------------------------------------------------------- per rank
@@ -142,38 +200,14 @@ class RankPlan:
     peak: int
     flops: int
 
+    @classmethod
+    def of(cls, m: Measured) -> "RankPlan":
+        """The simulated rank's peak: activations with the backward's temporaries, buffers the
+        module buffers and the communication buffers."""
+        return cls(m.params, m.grads, m.optimizer, m.activations + m.temp, m.buffers + m.comm, m.peak, m.flops)
+
     def gib(self) -> dict:
         return {k: round(getattr(self, k) / GIB, 4) for k in ("params", "grads", "optimizer", "activations", "buffers", "peak")}
-
-
-def per_rank(m: Measured, trainable_bytes: int, largest_block_bytes: int, world: int, parallel: str) -> RankPlan:
-    """The simulated single-process peak as one rank of `world` sees it under `parallel`."""
-    acts = m.activations + m.temp
-    if parallel == "fsdp" and world > 1:
-        shard = lambda b: b // world  # noqa: E731
-        params, grads, opt = shard(m.params), shard(m.grads), shard(m.optimizer)
-        buffers = m.buffers + 2 * largest_block_bytes  # the unsharded block in use + the prefetched one
-        peak = m.peak - (m.params + m.grads + m.optimizer) + params + grads + opt + 2 * largest_block_bytes
-    else:
-        params, grads, opt = m.params, m.grads, m.optimizer
-        comm = trainable_bytes if world > 1 else 0  # DDP's buckets: a float32 copy of the trainable gradients
-        buffers = m.buffers + comm
-        peak = m.peak + comm
-    return RankPlan(params, grads, opt, acts, buffers, peak, m.flops)
-
-
-def model_sizes(model_cfg: dict, stage: dict) -> tuple[int, int]:
-    """(bytes of the stage's trainable parameters, bytes of the largest trunk block), on the meta device."""
-    from model import build_model
-
-    from .trainer import freeze_for_stage
-
-    with torch.device("meta"):
-        model = build_model(dict(model_cfg))
-    freeze_for_stage(model, train_config.StageConfig.from_node(stage))
-    trainable = sum(p.numel() * p.element_size() for p in model.parameters() if p.requires_grad)
-    block = max(sum(p.numel() * p.element_size() for p in b.parameters()) for b in model.trunk.blocks)
-    return trainable, block
 
 
 # ---------------------------------------------------------------------------------- the run
@@ -186,11 +220,11 @@ def plan_stage(cfg: dict, stage: dict, world: int, checkpointing: bool | None = 
     frames, h, w = clip or largest_clip(cfg["data"])
     parallel = str(cfg["trainer"]["parallel"])
     sim_key = {"kind": "train", "model": cfg["model"], "stage": stage, "clip": [frames, h, w], "ac": ac,
-               "trainer": {k: cfg["trainer"][k] for k in ("accumulation", "bf16", "betas", "grad_clip")},
-               "batch": cfg["data"]["batch_size"]}
-    m = Measured(**mp.cached(sim_key, lambda: dataclasses.asdict(simulate_stage(cfg, stage, frames, h, w, ac))))
-    trainable, block = model_sizes(cfg["model"], stage)
-    rank = per_rank(m, trainable, block, world, parallel)
+               "trainer": {k: cfg["trainer"][k] for k in ("accumulation", "bf16", "betas", "grad_clip", "parallel",
+                                                          "find_unused_parameters")},
+               "batch": cfg["data"]["batch_size"], "world": world}
+    m = Measured(**mp.cached(sim_key, lambda: dataclasses.asdict(simulate_stage(cfg, stage, frames, h, w, ac, world))))
+    rank = RankPlan.of(m)
     return {"stage": stage["name"], "clip": [frames, h, w], "activation_checkpointing": ac, "parallel": parallel,
             "rank": rank}
 
