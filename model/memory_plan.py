@@ -229,6 +229,7 @@ class LiveBytes:
         self.live: dict[int, tuple[int, str]] = {}
         self.bytes = {"existing": 0, "activations": 0, "temp": 0, "optimizer": 0, "comm": 0}
         self.in_step = False
+        self.ignoring = 0  # > 0: inside DTensor's sharding propagation (_outside_sharding_propagation)
         self.peak, self.at_peak, self.flops = 0, {}, 0
         self.handles = []
         # each module's own parameter and buffer dicts, read at every new peak (model.parameters()
@@ -244,13 +245,10 @@ class LiveBytes:
         self.handles += [optimizer.register_step_pre_hook(lambda *a: self._step(True)),
                          optimizer.register_step_post_hook(lambda *a: self._step(False))]
 
-    def restart(self) -> None:
-        """Peak and FLOPs from here on (the last training step, the steady state: AdamW's states
-        exist, DDP has rebuilt its buckets, DTensor's sharding propagation is cached; on first
-        use it runs each op on whole-size fake tensors, which are no memory of the run)."""
-        self.peak, self.flops = -1, 0
+    def hold(self) -> None:
+        """The model's parameters as it holds them now (between steps), counted as parameters
+        also while a wrapper swaps them out (FSDP runs a group on its gathered parameters)."""
         self.held = list(self.model.parameters())
-        self.update_peak()
 
     def _step(self, inside: bool) -> None:
         self.in_step = inside
@@ -368,13 +366,36 @@ def _resizes_to(tracker: LiveBytes):
         torch.UntypedStorage.resize_ = resize
 
 
-def _tracking_mode(tracker: LiveBytes, fake_mode=None):
+@contextlib.contextmanager
+def _outside_sharding_propagation(tracker: LiveBytes):
+    """DTensor finds an op's output placement by running the op once on whole-size fake tensors
+    (ShardingPropagator._propagate_tensor_meta_non_cached; under the simulation's FakeTensorMode
+    when there is one, else a fresh one): no memory of the run, so `tracker` ignores those ops."""
+    try:
+        from torch.distributed.tensor._sharding_prop import ShardingPropagator
+    except ImportError:  # a torch without DTensor: nothing to ignore
+        yield
+        return
+    propagate = ShardingPropagator._propagate_tensor_meta_non_cached
+
+    def ignored(self, *args, **kwargs):
+        tracker.ignoring += 1
+        try:
+            return propagate(self, *args, **kwargs)
+        finally:
+            tracker.ignoring -= 1
+
+    ShardingPropagator._propagate_tensor_meta_non_cached = ignored
+    try:
+        yield
+    finally:
+        ShardingPropagator._propagate_tensor_meta_non_cached = propagate
+
+
+def _tracking_mode(tracker: LiveBytes):
     """A dispatch mode: each op's new storages to `tracker`, its FLOPs (torch's FLOP formulas,
     torch.utils.flop_counter) to `tracker.flops`. Not FlopCounterMode itself: its module tracker
-    hooks keep checkpoint-recomputed outputs alive, as MemTracker's do. `fake_mode`: the
-    simulation's FakeTensorMode (None: real tensors); ops under any other fake mode are DTensor's
-    sharding propagation (output shapes on throwaway fake tensors), no memory of the run."""
-    from torch._guards import active_fake_mode
+    hooks keep checkpoint-recomputed outputs alive, as MemTracker's do."""
     from torch.utils._python_dispatch import TorchDispatchMode, is_traceable_wrapper_subclass_type
     from torch.utils._pytree import tree_flatten
     from torch.utils.flop_counter import flop_registry
@@ -385,7 +406,7 @@ def _tracking_mode(tracker: LiveBytes, fake_mode=None):
             if any(is_traceable_wrapper_subclass_type(t) for t in types):
                 # A DTensor op: DTensor runs it as ops on local shards, which come back here
                 return NotImplemented
-            if active_fake_mode() is not fake_mode:
+            if tracker.ignoring:
                 return func(*args, **kwargs)
             count = flop_registry.get(func._overloadpacket)
             if count is None and func.namespace == "aten" and torch._C._dispatch_has_kernel_for_dispatch_key(
@@ -422,7 +443,7 @@ def measure(run: Callable[[LiveBytes], None], model, mode=None, comm_bytes: int 
     tracker = LiveBytes(model, comm_bytes)
     ctx = mode if mode is not None else contextlib.nullcontext()
     try:
-        with ctx, _resizes_to(tracker), _tracking_mode(tracker, mode):
+        with ctx, _resizes_to(tracker), _outside_sharding_propagation(tracker), _tracking_mode(tracker):
             run(tracker)
     finally:
         tracker.close()

@@ -303,20 +303,20 @@ def test_counted_flops_equal_torch_flop_counter():
 
 
 @pytest.mark.slow
-def test_trainer_refuses_before_the_first_step(tmp_path, tmp_path_factory):
+def test_trainer_refuses_before_the_first_step(tmp_path, tmp_path_factory, tiny_iii):
     shards = sample_shards(tmp_path_factory)
     run_dir = tmp_path / "run"
-    # real shards (the data root is checked first, issue 27), then the plan refuses before any step
-    cmd = [sys.executable, "-m", "train.run", "curriculum=smoke", f"data.root={shards}", "data.sample=null",
-           "data.clip_frames=[2,2]", "data.crop_sizes=[[28,42]]",
-           f"run_dir={run_dir}",
+    # real shards (the data root is checked first, issue 27), then the plan refuses before any step;
+    # stage III at 2 x 28 x 42 is tiny_iii's configuration: the module's plan cache has it
+    cmd = [sys.executable, "-m", "train.run", "curriculum=smoke", "stage=III", f"data.root={shards}", "data.sample=null",
+           "data.clip_frames=[2,2]", "data.crop_sizes=[[28,42]]", f"run_dir={run_dir}",
            "plan.gpu=rtx5880", "plan.memory_gib=1.5", "validation.enabled=false", "trainer.tensorboard=false"]
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "SM4RT_PLAN_CACHE": str(tmp_path / "cache")}
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     refused = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
     assert refused.returncode == 2, refused.stderr
     lines = refused.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), refused.stderr  # one line, no traceback
-    assert "stage I at its largest clip 2x28x42: planned peak" in lines[0]
+    assert "stage III at its largest clip 2x28x42: planned peak" in lines[0]
     assert "does not fit this GPU's 1.5 GiB" in lines[0]
     assert not (run_dir / "checkpoints").exists() or not any((run_dir / "checkpoints").iterdir())
 

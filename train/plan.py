@@ -91,7 +91,8 @@ def simulate_stage(cfg: dict, stage: dict, frames: int, height: int, width: int,
                    world: int = 1, fake: bool = True, steps: int = 2, device: str = "cpu") -> Measured:
     """`steps` optimiser steps of `stage` (a resolved stage node) on one rank of `world` at this
     clip size, wrapped as the trainer wraps it (train/parallel.py, `trainer.parallel`); the peak
-    by category and the FLOPs of the last step (LiveBytes.restart).
+    by category over all of them (the second has AdamW's states: the steady state) and the FLOPs
+    of one step.
 
     Fake (the plan): FSDP runs for real on fake tensors under torch's fake process group of
     `world` ranks (this process as rank 0: fake_group); DDP cannot be built on fake tensors, so
@@ -167,9 +168,8 @@ def _simulate(cfg: dict, stage: dict, frames: int, height: int, width: int, chec
             trainable = [p for p in model.parameters() if p.requires_grad]  # after wrapping: FSDP replaces them
             opt = optim.build_optimizer(model, st.lr_max, st.weight_decay, tuple(tcfg["betas"]))
             tracker.watch(opt)
-            for step in range(steps):
-                if step == steps - 1:
-                    tracker.restart()  # the peak and FLOPs of the last step
+            tracker.hold()  # after wrapping: FSDP's shards
+            for _ in range(steps):
                 optim.set_train_mode(model, frozen)
                 opt.zero_grad(set_to_none=True)
                 for i in range(accumulation):
@@ -184,7 +184,9 @@ def _simulate(cfg: dict, stage: dict, frames: int, height: int, width: int, chec
                 parallel.clip_grad_norm(trainable, float(tcfg["grad_clip"]))
                 opt.step()
 
-        return mp.measure(run, model, mode, comm_bytes=buckets)
+        m = mp.measure(run, model, mode, comm_bytes=buckets)
+    m.flops //= steps
+    return m
 
 
 # ---------------------------------------------------------------------------------- per rank
