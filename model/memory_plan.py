@@ -217,11 +217,10 @@ class LiveBytes:
     unsharded parameters by resizing their storage). Its category at the peak is, in this order:
     communication buffer (comm: a collective's gathered output or reduce-scatter input, FSDP's
     gathered parameters, DDP's buckets), one of the model's parameters (as it holds them at that
-    moment or at the start of the step: a DTensor's local shard under FSDP), their gradients or
-    the model's buffers, else where it was
-    created: in the optimizer's step (optimizer), in a backward pass (temp), otherwise
-    activations (forward, losses, inputs). `comm_bytes`: communication buffers the simulation
-    cannot create itself (DDP's buckets, train/parallel.py), alive throughout.
+    moment or between steps: a DTensor's local shard under FSDP), their gradients or the model's
+    buffers, else where it was created: in the optimizer's step (optimizer), in a backward pass
+    (temp), otherwise activations (forward, losses, inputs). `comm_bytes`: communication buffers
+    the simulation cannot create itself (DDP's buckets, train/parallel.py), alive throughout.
     """
 
     def __init__(self, model, comm_bytes: int = 0):
@@ -314,8 +313,8 @@ class LiveBytes:
         by_cat = {**dict.fromkeys(("params", "grads", "buffers"), 0), **self.bytes}
         by_cat["comm"] += self.comm_bytes
         for key, owner in owned.items():
-            size, cat = self.live.get(key, (0, "comm"))
-            if cat != "comm":
+            if key in self.live and self.live[key][1] != "comm":  # a gathered parameter stays a buffer
+                size, cat = self.live[key]
                 by_cat[cat] -= size
                 by_cat[owner] += size
         by_cat["activations"] += by_cat.pop("existing")  # what the model held at the start and no longer does

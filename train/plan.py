@@ -11,11 +11,13 @@ step_seconds, clips_per_second, hours, suggestion).
 Simulated: the model's forward/backward with the stage's frozen modules, activation
 checkpointing and bf16 regions, the targets and losses of a dense-motion clip (Kubric, in every
 stage of the paper's curriculum, the clip kind with per-pixel targets), gradient clipping and the
-optimiser step. Modelled, not simulated: DDP's gradient buckets (one float32 copy of the trainable
-gradients, `gradient_as_bucket_view` off as the trainer builds DDP) and FSDP's sharding
-(parameters, gradients and optimizer state divided by the world size plus the all-gather of the
-largest trunk block in flight, twice for prefetch). Step time = counted FLOPs / (the GPU's dense
-bf16 peak x conf/plan.yaml `mfu`); communication is assumed hidden behind compute.
+optimiser step, wrapped by the trainer's own train.parallel.wrap_model: FSDP (`fully_shard`) runs
+on the fake tensors under torch's fake process group of `world` ranks, this process as rank 0, so
+the rank's shards, gathered parameters and all-gather/reduce-scatter buffers are measured.
+Modelled, not simulated: DDP's gradient buckets (train.parallel.ddp_buckets, from DDP's own
+settings as the trainer builds it: DDP cannot be built on fake tensors, see there). Step time =
+counted FLOPs / (the GPU's dense bf16 peak x conf/plan.yaml `mfu`); communication is assumed
+hidden behind compute.
 """
 from __future__ import annotations
 
@@ -133,11 +135,14 @@ def fake_group(world: int):
         dist.destroy_process_group()
 
 
-def _in_fresh_process(*args) -> Measured:
+def _in_fresh_process(cfg: dict, stage: dict, frames: int, height: int, width: int, checkpointing: bool,
+                      world: int, steps: int) -> Measured:
+    """simulate_stage (fake) in a spawned interpreter, which has no process group."""
     import multiprocessing
 
     with multiprocessing.get_context("spawn").Pool(1) as pool:
-        return pool.apply(simulate_stage, args[:7], {"fake": True, "steps": args[7]})
+        return pool.apply(simulate_stage, (cfg, stage, frames, height, width, checkpointing, world),
+                          {"fake": True, "steps": steps})
 
 
 def _simulate(cfg: dict, stage: dict, frames: int, height: int, width: int, checkpointing: bool, fake: bool,
@@ -161,10 +166,10 @@ def _simulate(cfg: dict, stage: dict, frames: int, height: int, width: int, chec
         mp.emulate_gpu_autocast(model, precision)
         frozen = freeze_for_stage(model, st)
         buckets = sum(parallel.ddp_buckets(model, find_unused)) if modelled_ddp else 0
-        kind = "ddp" if modelled_ddp else str(tcfg["parallel"])  # modelled DDP: wrap_model is not called
 
         def run(tracker):
-            net = model if modelled_ddp else parallel.wrap_model(model, kind, torch.device(device), find_unused)
+            net = model if modelled_ddp else parallel.wrap_model(model, str(tcfg["parallel"]), torch.device(device),
+                                                                 find_unused)
             trainable = [p for p in model.parameters() if p.requires_grad]  # after wrapping: FSDP replaces them
             opt = optim.build_optimizer(model, st.lr_max, st.weight_decay, tuple(tcfg["betas"]))
             tracker.watch(opt)
