@@ -63,17 +63,15 @@ def tiny_iii(plan_cache) -> dict:
     real with it."""
     cfg = train_cfg("III", model_node("tiny"))
     st = cfg["stages"][0]
-    runs = {}
-    runs["on"] = plan.plan_stage(cfg, st, 1, True, TINY_CLIP)["rank"]
-    runs["off"] = plan.plan_stage(cfg, st, 1, False, TINY_CLIP)["rank"]
-    runs["real"] = plan.RankPlan.of(plan.simulate_stage(cfg, st, *TINY_CLIP, checkpointing=True, fake=False))
-    return runs
+    return {"on": plan.plan_stage(cfg, st, 1, True, TINY_CLIP)["rank"],
+            "off": plan.plan_stage(cfg, st, 1, False, TINY_CLIP)["rank"],
+            "real": plan.RankPlan.of(plan.simulate_stage(cfg, st, *TINY_CLIP, checkpointing=True, fake=False))}
 
 
 @pytest.mark.slow
 def test_fake_training_step_peak_equals_real_tiny(tiny_iii):
     fake, real = tiny_iii["on"], tiny_iii["real"]
-    assert real.peak > 0 and real.optimizer > 0  # the last of two steps: AdamW's states exist
+    assert real.peak > 0 and real.optimizer > 0  # two steps: AdamW's states exist in the second
     assert close(fake.peak, real.peak), (fake, real)
     assert fake.flops == real.flops
 
