@@ -25,6 +25,7 @@ import numpy as np
 
 from pipeline import shards, synthetic
 from pipeline.job import run_job
+from pipeline.sources import job_config
 from train.interpolation_check import compare_interpolation
 
 SETTINGS = (
@@ -39,10 +40,9 @@ SETTINGS = (
 def make_samples(root: Path, scenes: int, frames: int, long_side: int) -> list[dict]:
     synthetic.write_sample_dataset(root / "raw" / "validation", num_scenes=scenes, seed=100, num_frames=frames,
                                    height=128, width=128)
-    cfg = {"output_dir": str(root / "shards"), "num_workers": 0, "limit": None, "progress": False,
-           "resolution": {"long_side": long_side, "multiple": 14}, "shard": {"max_samples": 8, "jpeg_quality": 95},
-           "ray": {"address": None, "cpus_per_task": 1, "max_retries": 0, "object_store_memory": None},
-           "dataset": {"name": "kubric", "root": str(root / "raw"), "splits": None, "alignment": {}}}
+    cfg = job_config("kubric", root / "raw", job={"output_dir": str(root / "shards"), "num_workers": 0, "progress": False,
+                                                  "resolution": {"long_side": long_side}, "shard": {"max_samples": 8},
+                                                  "ray": {"max_retries": 0}})
     result = run_job(cfg)
     if result.failed:
         raise RuntimeError(f"{result.failed} scenes failed")

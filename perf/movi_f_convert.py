@@ -20,15 +20,16 @@ os.environ.setdefault("RAY_AUTH_MODE", "disabled")
 import ray  # noqa: E402
 
 from pipeline.job import run_job  # noqa: E402
+
+from pipeline.sources import job_config  # noqa: E402
 from tests.fixtures.movi_f_record import write_movi_f_tfds  # noqa: E402
 
 
 def config(root, out, workers):
-    return {"output_dir": str(out), "num_workers": workers, "limit": None, "progress": False,
-            "resolution": {"long_side": 518, "multiple": 14}, "shard": {"max_samples": 1, "jpeg_quality": 95},
-            "ray": {"address": None, "cpus_per_task": 1, "max_retries": 3, "object_store_memory": 300 * 2**20},
-            "dataset": {"name": "movi_f", "root": str(root), "config": "128x128", "version": None,
-                        "splits": ["validation"], "alignment": {}}}
+    return job_config("movi_f", root, config="128x128", version=None, splits=["validation"],
+                      job={"output_dir": str(out), "num_workers": workers, "progress": False,
+                           "resolution": {"long_side": 518}, "shard": {"max_samples": 1},
+                           "ray": {"object_store_memory": 300 * 2**20}})
 
 
 def main() -> None:

@@ -20,14 +20,15 @@ os.environ.setdefault("RAY_AUTH_MODE", "disabled")
 import ray  # noqa: E402
 
 from pipeline.job import run_job  # noqa: E402
+
+from pipeline.sources import job_config  # noqa: E402
 from pipeline.synthetic import write_sample_dataset  # noqa: E402
 
 
 def config(root, out, workers, long_side):
-    return {"output_dir": str(out), "num_workers": workers, "limit": None, "progress": False,
-            "resolution": {"long_side": long_side, "multiple": 14}, "shard": {"max_samples": 1, "jpeg_quality": 95},
-            "ray": {"address": None, "cpus_per_task": 1, "max_retries": 3, "object_store_memory": 300 * 2**20},
-            "dataset": {"name": "kubric", "root": str(root), "splits": None, "alignment": {}}}
+    return job_config("kubric", root, job={"output_dir": str(out), "num_workers": workers, "progress": False,
+                                           "resolution": {"long_side": long_side}, "shard": {"max_samples": 1},
+                                           "ray": {"object_store_memory": 300 * 2**20}})
 
 
 def main() -> None:

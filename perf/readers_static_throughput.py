@@ -25,6 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import ray  # noqa: E402
 
 from pipeline.job import run_job  # noqa: E402
+
+from pipeline.sources import job_config  # noqa: E402
 from tests import fake_datasets as fd  # noqa: E402
 
 SIZES = {"vkitti2": (375, 1242), "scannetpp": (584, 876), "arkitscenes": (256, 192), "hypersim": (768, 1024),
@@ -48,11 +50,11 @@ def write(reader: str, root: Path, i: int, frames: int) -> None:
 
 
 def config(reader: str, root: Path, out: Path, workers: int, frames: int, long_side: int) -> dict:
-    return {"output_dir": str(out), "num_workers": workers, "limit": None, "progress": False,
-            "resolution": {"long_side": long_side, "multiple": 14}, "shard": {"max_samples": 1, "jpeg_quality": 95},
-            "ray": {"address": None, "cpus_per_task": 1, "max_retries": 1, "object_store_memory": 200 * 2**20},
-            "dataset": {"name": reader, "root": str(root), "layout": "raw" if reader in ("vkitti2", "arkitscenes")
-                        else "preprocessed", "window": {"window_length": frames, "min_window_frames": 2}}}
+    return job_config(reader, root, layout="raw" if reader in ("vkitti2", "arkitscenes") else "preprocessed",
+                      window={"window_length": frames, "min_window_frames": 2, "frame_stride": 1},
+                      job={"output_dir": str(out), "num_workers": workers, "progress": False,
+                           "resolution": {"long_side": long_side}, "shard": {"max_samples": 1},
+                           "ray": {"max_retries": 1, "object_store_memory": 200 * 2**20}})
 
 
 def main() -> None:

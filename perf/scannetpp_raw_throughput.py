@@ -103,12 +103,13 @@ def write_scene(scene_dir: Path, dslr_frames: int, iphone_frames: int, triangles
 def child(root: str, out: str, stream: str, frames: int, long_side: int) -> None:
     """One stream converted in this process (one task); prints seconds and peak RSS as JSON."""
     from pipeline.job import run_job
+    from pipeline.sources import job_config
 
-    cfg = {"output_dir": out, "num_workers": 0, "limit": None, "progress": False,
-           "resolution": {"long_side": long_side, "multiple": 14}, "shard": {"max_samples": 1, "jpeg_quality": 95},
-           "ray": {"address": None, "cpus_per_task": 1, "max_retries": 1, "object_store_memory": 200 * 2**20},
-           "dataset": {"name": "scannetpp", "root": root, "layout": "raw", "streams": [stream],
-                       "window": {"window_length": frames, "min_window_frames": 2, "frame_stride": 1}}}
+    cfg = job_config("scannetpp", root, layout="raw", streams=[stream],
+                     window={"window_length": frames, "min_window_frames": 2, "frame_stride": 1},
+                     job={"output_dir": out, "num_workers": 0, "progress": False,
+                          "resolution": {"long_side": long_side}, "shard": {"max_samples": 1},
+                          "ray": {"max_retries": 1, "object_store_memory": 200 * 2**20}})
     start = time.perf_counter()
     result = run_job(cfg)
     seconds = time.perf_counter() - start

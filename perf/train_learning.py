@@ -35,6 +35,8 @@ from pathlib import Path
 import torch
 
 from pipeline.job import run_job
+
+from pipeline.sources import job_config
 from pipeline.synthetic import write_sample_dataset
 from train import config as train_config
 from train.run import main_plain
@@ -53,11 +55,8 @@ def make_shards(out: Path, train_scenes: int, val_scenes: int, size: int = 112, 
     if train_scenes:
         write_sample_dataset(raw / "train", num_scenes=train_scenes, seed=100, num_frames=24, height=px, width=px, **scene)
     write_sample_dataset(raw / "validation", num_scenes=val_scenes, seed=90000, num_frames=24, height=px, width=px, **scene)
-    cfg = {"output_dir": str(root), "num_workers": 0, "limit": None, "progress": False,
-           "resolution": {"long_side": size, "multiple": 14}, "shard": {"max_samples": 4, "jpeg_quality": 95},
-           "ray": {"address": None, "cpus_per_task": 1, "max_retries": 3, "object_store_memory": None},
-           "dataset": {"name": "kubric", "root": str(raw), "splits": None, "alignment": {}}}
-    run_job(cfg)
+    run_job(job_config("kubric", raw, job={"output_dir": str(root), "num_workers": 0, "progress": False,
+                                           "resolution": {"long_side": size}, "shard": {"max_samples": 4}}))
     return root
 
 

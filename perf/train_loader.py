@@ -43,6 +43,8 @@ import numpy as np
 import torch
 
 from pipeline.job import run_job
+
+from pipeline.sources import job_config
 from pipeline.shards import dense_tracks, iter_samples
 from pipeline.synthetic import write_sample_dataset
 from train.data import build_loader
@@ -55,10 +57,8 @@ def make_data(out: Path) -> tuple[Path, Path]:
     if not (shards / "kubric" / "train").exists():
         raw = out / "raw"
         write_sample_dataset(raw / "train", num_scenes=5, seed=0, num_frames=24, height=SIZE, width=SIZE)
-        run_job({"output_dir": str(shards), "num_workers": 0, "limit": None, "progress": False,
-                 "resolution": {"long_side": SIZE, "multiple": 14}, "shard": {"max_samples": 8, "jpeg_quality": 95},
-                 "ray": {"address": None, "cpus_per_task": 1, "max_retries": 3, "object_store_memory": None},
-                 "dataset": {"name": "kubric", "root": str(raw), "splits": None, "alignment": {}}})
+        run_job(job_config("kubric", raw, job={"output_dir": str(shards), "num_workers": 0, "progress": False,
+                                               "resolution": {"long_side": SIZE}, "shard": {"max_samples": 8}}))
     if not files.exists():
         from PIL import Image
 

@@ -52,11 +52,12 @@ def segment(frames: int):
 
 def config(root: Path, out: Path, long_side: int, frames: int) -> dict:
     """`frames`: the window length."""
-    return {"output_dir": str(out), "num_workers": 0, "limit": None, "progress": False,
-            "resolution": {"long_side": long_side, "multiple": 14}, "shard": {"max_samples": 1, "jpeg_quality": 95},
-            "ray": {"address": None, "cpus_per_task": 1, "max_retries": 1, "object_store_memory": 200 * 2**20},
-            "dataset": {"name": "waymo", "root": str(root), "layout": "auto", "cameras": [1],
-                        "window": {"window_length": frames, "min_window_frames": 2}}}
+    from pipeline.sources import job_config
+
+    return job_config("waymo", root, layout="auto", cameras=[1], window={"window_length": frames, "min_window_frames": 2, "frame_stride": 1},
+                      job={"output_dir": str(out), "num_workers": 0, "progress": False,
+                           "resolution": {"long_side": long_side}, "shard": {"max_samples": 1},
+                           "ray": {"max_retries": 1, "object_store_memory": 200 * 2**20}})
 
 
 def child(args) -> None:

@@ -70,9 +70,11 @@ def build_source(cfg: dict | str, root=None, **dataset):
     return build_reader(spec, cfg)
 
 
-def job_config(name: str, root=None, **dataset) -> dict:
+def job_config(name: str, root=None, *, job: dict | None = None, **dataset) -> dict:
     """conf/preprocess.yaml with conf/dataset/<name>.yaml as its `dataset` and `root` and the
-    `dataset` keys on top: the plain job config of `pipeline.preprocess dataset=<name>`."""
+    `dataset` keys on top: the plain job config of `pipeline.preprocess dataset=<name>`. `job`:
+    job-level settings merged on top key by key, as command-line overrides would be
+    (``job={"num_workers": 4, "shard": {"max_samples": 1}}``)."""
     from omegaconf import OmegaConf
 
     from common.cli import CONF_DIR
@@ -84,6 +86,9 @@ def job_config(name: str, root=None, **dataset) -> dict:
     for key in ("defaults", "hydra"):
         base.pop(key, None)
     base.dataset = OmegaConf.merge(OmegaConf.load(path), {"root": None if root is None else str(root), **dataset})
+    if job:
+        OmegaConf.set_struct(base, True)  # a misspelt job key is an error, not a new setting
+        base = OmegaConf.merge(base, job)
     return OmegaConf.to_container(base, resolve=True)
 
 
