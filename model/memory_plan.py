@@ -515,14 +515,6 @@ def check_inference(plan_cfg: dict, device, model_cfg, frames: int, height: int,
                   larger_gpu_or_fewer_frames(p.peak_bytes, frames, headroom, fewer), headroom)
 
 
-def check_gpu(plan_cfg: dict, device) -> dict | None:
-    """The GPU a command checks against: plan.gpu, else the visible one; None: no check."""
-    if not plan_cfg["check"]:
-        return None
-    if plan_cfg["gpu"] is None and plan_cfg["memory_gib"] is None and torch.device(device).type != "cuda":
-        return None  # a CPU run with no GPU named
-    return gpu_for(plan_cfg["gpu"], plan_cfg["memory_gib"])
-
 
 
 # ---------------------------------------------------------------------------------- cache

@@ -231,3 +231,17 @@ def test_a_reader_alone_from_its_name_and_root(name, tmp_path):
     assert {k: repr(v) for k, v in vars(alone).items()} == {k: repr(v) for k, v in vars(in_a_job).items()}
     with pytest.raises(ValueError, match="unknown key dataset.nope"):
         build_source(name, root=tmp_path, nope=1)
+
+
+def test_job_config_merges_job_settings_over_preprocess_yaml(tmp_path):
+    from pipeline.sources import job_config
+
+    base = job_config("kubric", tmp_path)
+    cfg = job_config("kubric", tmp_path, job={"num_workers": 3, "shard": {"max_samples": 1}})
+    assert cfg["num_workers"] == 3 and cfg["shard"]["max_samples"] == 1
+    # a mapping merges key by key: the rest of `shard:` and of the job stay as conf/ has them
+    assert cfg["shard"]["jpeg_quality"] == base["shard"]["jpeg_quality"]
+    assert {k: v for k, v in cfg.items() if k not in ("num_workers", "shard")} == \
+        {k: v for k, v in base.items() if k not in ("num_workers", "shard")}
+    with pytest.raises(Exception, match="num_wokers"):
+        job_config("kubric", tmp_path, job={"num_wokers": 3})
