@@ -6,18 +6,27 @@
 from __future__ import annotations
 
 import sys
+import itertools
 from pathlib import Path
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
 
-def write_video(frames: list[np.ndarray], path_stem: Path, fps: float, kind: str = "mp4") -> Path:
-    """MP4 (OpenCV mp4v) or GIF (Pillow); falls back to GIF when the MP4 writer cannot open."""
+def write_video(frames: Sequence[np.ndarray] | Callable[[], Iterable[np.ndarray]], path_stem: Path, fps: float,
+                kind: str = "mp4") -> Path:
+    """MP4 (OpenCV mp4v) or GIF (Pillow); falls back to GIF when the MP4 writer cannot open.
+    ``frames``: a list, or a function drawing them one at a time (called again for the GIF
+    fallback): an MP4 is then written frame by frame (a GIF is assembled whole by Pillow)."""
     import cv2
 
+    draw = frames if callable(frames) else (lambda: frames)
+    frames = iter(draw())
+    first = next(frames)
+    frames = itertools.chain([first], frames)
     if kind == "mp4":
         path = path_stem.with_suffix(".mp4")
-        h, w = frames[0].shape[:2]
+        h, w = first.shape[:2]
         writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
         if writer.isOpened():
             for f in frames:
@@ -25,13 +34,14 @@ def write_video(frames: list[np.ndarray], path_stem: Path, fps: float, kind: str
             writer.release()
             if path.exists() and path.stat().st_size > 0:
                 return path
+            frames = iter(draw())  # the frames were used up by the failed writer
         writer.release()
         print(f"warning: the MP4 writer could not write {path}; writing a GIF instead", file=sys.stderr)
     from PIL import Image
 
     path = path_stem.with_suffix(".gif")
-    imgs = [Image.fromarray(f) for f in frames]
-    imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(round(1000 / fps)), loop=0)
+    imgs = (Image.fromarray(f) for f in frames)
+    next(imgs).save(path, save_all=True, append_images=imgs, duration=int(round(1000 / fps)), loop=0)
     return path
 
 

@@ -48,11 +48,12 @@ Outputs in ``out=``:
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -63,28 +64,27 @@ from common.drawing import draw_tracks, grid_indices, label_colours, pca_colours
 from .checkpoint import RANDOM_BANNER, load_model, resolve_checkpoint
 from .export_scene import check_kinds
 from .export import write_ply, write_video
-from .frames import read_frames, resize_frames
+from .frames import WindowedImages, open_frames, resize_frames, target_hw
 from .intrinsics import read_intrinsics, reconcile
 from .memory_plan import check_inference, precision
 from .windows import Stitcher, device_fits, plan_windows
 
 
-def track_frames(images, tracks, cam2world, intrinsics, num_tracks: int, tail: int) -> list[np.ndarray]:
-    """Frames of the track video: [input + track heads/tails | splat of all tracked points]."""
+def track_frames(images, tracks, cam2world, intrinsics, num_tracks: int, tail: int) -> Iterator[np.ndarray]:
+    """Frames of the track video, one at a time: [input + track heads/tails | splat of all tracked
+    points]; ``images`` and ``tracks`` may be memory maps (a windowed run), read frame by frame."""
     s, h, w = images.shape[:3]
     colours = images[0].reshape(-1, 3)
     flat = tracks.reshape(s, -1, 3)
     idx = grid_indices(h, w, num_tracks)
     uv_hist = project_frames(flat[:, idx], cam2world, intrinsics)[0]  # (S, m, 2)
-    out = []
     for t in range(s):
         pts = uv_hist[max(0, t - tail): t + 1]
         # a track is drawn whole or not at all: finite and near the image over its tail
         shown = np.isfinite(pts).all((0, 2)) & (np.abs(np.nan_to_num(pts)).max((0, 2)) <= 4 * max(h, w))
         left = draw_tracks(images[t], pts, np.broadcast_to(shown, pts.shape[:2]), colours[idx], radius=1, shift=0)
         right = splat(flat[t], colours, cam2world[t], intrinsics[t], (h, w))
-        out.append(np.concatenate([left, right], axis=1))
-    return out
+        yield np.concatenate([left, right], axis=1)
 
 
 def predict(cfg: dict) -> dict:
@@ -93,14 +93,14 @@ def predict(cfg: dict) -> dict:
     out_dir = Path(cfg["out"])
     out_dir.mkdir(parents=True, exist_ok=True)
     device = cli.resolve_device(cfg["device"])
-    frames, names, video_fps = read_frames(cfg["input"], cfg["max_frames"], cfg["stride"])
-    fps = float(cfg["fps"] or video_fps or 10.0)
+    source = open_frames(cfg["input"], cfg["max_frames"], cfg["stride"])  # counted, not yet decoded
+    fps = float(cfg["fps"] or source.fps or 10.0)
     model, ckpt_info = load_model(cfg["ckpt"], cfg["model"], device, int(cfg["seed"]))  # its patch size sizes the frames
-    images = resize_frames(frames, int(cfg["long_side"]), model.cfg.patch_size)
-    s, h, w = images.shape[:3]
-    print(f"{s} frames of {frames[0].shape[1]}x{frames[0].shape[0]} -> {w}x{h}, device {device}", flush=True)
+    names, s, (h, w) = source.names, len(source), target_hw(source.first.shape[:2], int(cfg["long_side"]),
+                                                              model.cfg.patch_size)
+    print(f"{s} frames of {source.first.shape[1]}x{source.first.shape[0]} -> {w}x{h}, device {device}", flush=True)
     known_k = None if cli.is_none(cfg["intrinsics"]) else cli.reporting(read_intrinsics)(
-        cfg["intrinsics"], s, int(cfg["stride"]), frames[0].shape[:2], (h, w))
+        cfg["intrinsics"], s, int(cfg["stride"]), source.first.shape[:2], (h, w))
     prec = precision(model.cfg)
     try:
         plan = plan_windows(cfg["window"], s, lambda: device_fits(cfg["plan"], asdict(model.cfg), h, w, device, prec))
@@ -108,8 +108,10 @@ def predict(cfg: dict) -> dict:
         cli.fail(str(exc))
     check_inference(cfg["plan"], device, model.cfg, plan["frames"] if plan["windowed"] else s, h, w, prec,
                     "model.predict: a window of the video" if plan["windowed"] else "model.predict: the video")
-    if plan["windowed"]:
-        return predict_windowed(cfg, model, ckpt_info, plan, images, names, fps, device, out_dir, t_start, known_k)
+    if plan["windowed"]:  # frames read window by window
+        return predict_windowed(cfg, model, ckpt_info, plan, source, fps, device, out_dir, t_start, known_k)
+    # one pass: the model takes every frame at once, so they are all read (and held) here
+    images = resize_frames(list(source.frames()), int(cfg["long_side"]), model.cfg.patch_size)
     x = torch.from_numpy(images).to(device).permute(0, 3, 1, 2).float().div(255)[None]
     t_model = time.perf_counter()
     intrinsics_info = {"source": "predicted"}
@@ -148,10 +150,12 @@ def predict(cfg: dict) -> dict:
     return summary
 
 
-def predict_windowed(cfg, model, ckpt_info, plan, images, names, fps, device, out_dir, t_start, known_k) -> dict:
-    """The windowed run (``model.windows``): whole-video arrays written per window to a scratch
-    folder, streamed into predictions.npz, the exporters reading memory maps; same summary."""
-    from .window_outputs import network_forward, stitch_to_disk, write_npz
+def predict_windowed(cfg, model, ckpt_info, plan, source, fps, device, out_dir, t_start, known_k) -> dict:
+    """The windowed run (``model.windows``): frames decoded and resized window by window
+    (``model.frames.WindowedImages``), each resized frame written once to the scratch folder as it
+    is read; whole-video outputs written per window there too, streamed into predictions.npz, the
+    exporters reading memory maps; same summary."""
+    from .window_outputs import FrameArrays, network_forward, stitch_to_disk, write_npz
 
     if cfg["grouping"]["enabled"]:
         cli.fail("grouping.enabled=true needs one pass over the video (the windows have their own bases); "
@@ -159,13 +163,24 @@ def predict_windowed(cfg, model, ckpt_info, plan, images, names, fps, device, ou
     w = cfg["window"]
     stitcher = Stitcher(plan["ranges"], float(w["occlusion_tolerance"]), float(w["inlier_fraction"]),
                         int(cfg["seed"]))
-    s, h, wd = images.shape[:3]
+    names, s = source.names, len(source)
     print(f"{len(plan['ranges'])} windows of {plan['frames']} frames, overlap {plan['overlap']}", flush=True)
+    frames_store = FrameArrays(out_dir / ".windows" / "frames", s)  # the resized frames, for the npz and drawing
+    lazy = WindowedImages(source, int(cfg["long_side"]), model.cfg.patch_size,
+                          keep=lambda img: frames_store.append({"images": img[None]}))
+    h, wd = lazy.hw
     t_model = time.perf_counter()
-    forward = network_forward(model, images, device, intrinsics=known_k)
-    store, window_arrays = stitch_to_disk(forward, stitcher, out_dir / ".windows", s)
+    forward = network_forward(model, lazy, device, intrinsics=known_k)
+    try:
+        store, window_arrays = stitch_to_disk(forward, stitcher, out_dir / ".windows", s)
+        lazy.finish()
+        (images_file,) = frames_store.close()
+    except BaseException:  # e.g. a frame that cannot be decoded: no half-written scratch folder left
+        shutil.rmtree(out_dir / ".windows", ignore_errors=True)
+        raise
     t_model = time.perf_counter() - t_model
-    small = {"images": images, "frame_names": np.array(names), "fps": np.float64(fps),
+    images = frames_store.open()["images"]  # a memory map: drawn frame by frame
+    small = {"images": images_file, "frame_names": np.array(names), "fps": np.float64(fps),
              "random_weights": np.bool_(ckpt_info["random_weights"]), "points0": stitcher.points0,
              "weights": stitcher.records[0].weights, **window_arrays}
     files: dict[str, Any] = {}
@@ -175,7 +190,7 @@ def predict_windowed(cfg, model, ckpt_info, plan, images, names, fps, device, ou
     arrays = {**store.open(), "points0": small["points0"], "weights": small["weights"]}
     files.update(write_outputs({**cfg, "outputs": {**cfg["outputs"], "npz": False}}, out_dir, images, names, fps,
                                arrays, ckpt_info["random_weights"]))
-    del arrays
+    del arrays, images
     store.remove()
     summary = {"input": str(cfg["input"]), "frames": s, "size_hw": [h, wd], "fps": fps, "device": str(device),
                "checkpoint": ckpt_info, "num_bases": int(small["weights"].shape[-1]),
@@ -230,9 +245,10 @@ def write_outputs(cfg: dict, out_dir: Path, images: np.ndarray, names: list[str]
             write_image(out_dir / "groups.png", label_colours(arrays["labels"]))
             files["groups"] = "groups.png"
     if o["video"]:
-        vid = track_frames(images, arrays["tracks"], arrays["cam2world"], arrays["intrinsics"],
-                           int(cfg["video_tracks"]), int(cfg["mcap"]["tail"]))
-        files["video"] = write_video(vid, out_dir / "tracks", fps, str(o["video"])).name
+        def draw():  # one frame at a time (a long windowed video's images and tracks are memory maps)
+            return track_frames(images, arrays["tracks"], arrays["cam2world"], arrays["intrinsics"],
+                                int(cfg["video_tracks"]), int(cfg["mcap"]["tail"]))
+        files["video"] = write_video(draw, out_dir / "tracks", fps, str(o["video"])).name
     if o["ply"]:
         (out_dir / "ply").mkdir(exist_ok=True)
         st = max(1, int(cfg["ply_stride"]))

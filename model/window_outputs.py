@@ -61,8 +61,10 @@ class FrameArrays:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
-def write_npz(path: Path, files: list[Path], arrays: Mapping[str, np.ndarray]) -> None:
-    """``predictions.npz`` from finished ``.npy`` files (streamed) and in-memory arrays."""
+def write_npz(path: Path, files: list[Path], arrays: Mapping[str, np.ndarray | Path]) -> None:
+    """``predictions.npz`` from finished ``.npy`` files (streamed) and in-memory arrays, in that
+    order; a ``Path`` among ``arrays`` is a finished ``.npy`` streamed in its place (the key names
+    the member)."""
     tmp = Path(path).with_suffix(".tmp.npz")
     with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
         for p in files:
@@ -70,7 +72,11 @@ def write_npz(path: Path, files: list[Path], arrays: Mapping[str, np.ndarray]) -
                 shutil.copyfileobj(src, dst, CHUNK_BYTES)
         for key, arr in arrays.items():
             with zf.open(f"{key}.npy", "w", force_zip64=True) as dst:
-                np.lib.format.write_array(dst, np.asanyarray(arr), allow_pickle=False)
+                if isinstance(arr, Path):
+                    with open(arr, "rb") as src:
+                        shutil.copyfileobj(src, dst, CHUNK_BYTES)
+                else:
+                    np.lib.format.write_array(dst, np.asanyarray(arr), allow_pickle=False)
     tmp.replace(path)
 
 

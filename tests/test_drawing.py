@@ -146,7 +146,7 @@ def test_the_recorded_pictures_show_tracks():
     drawn = inspect.render_sample(sample, 3)
     assert (plain != drawn).any(-1).sum() > 100
     images, tracks, c2w, k, _, _ = prediction()
-    left = predict.track_frames(images, tracks, c2w, k, 40, 2)[2][:, :W]
+    left = list(predict.track_frames(images, tracks, c2w, k, 40, 2))[2][:, :W]
     assert (left != images[2]).any(-1).sum() > 40
 
 
