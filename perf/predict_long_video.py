@@ -1,15 +1,19 @@
 """model.predict on long videos with windows: forward peak memory, process peak RSS and time vs length.
 
     PYTHONPATH=. python perf/predict_long_video.py [--frames 50 200 800] [--window 32]
-        [--overlap 8] [--long-side 112] [--device cpu] [--threads 1] [--out perf/RESULTS-predict-long-video.md]
+        [--overlap 8] [--long-side 112] [--size 96x128] [--video] [--device cpu] [--threads 1]
+        [--repo <tree>] [--out perf/RESULTS-predict-long-video.md]
 
-Generated videos (``pipeline.synthetic``: the built-in rigid scenes, rendered at 96x128, resized
-by model.predict to long side 112 -> 84x112) go through ``python -m model.predict ckpt=none
+Generated videos (``pipeline.synthetic``: the built-in rigid scenes, rendered at ``--size`` (96x128),
+as PNG frames in a folder, or with ``--video`` an MP4 (OpenCV mp4v), resized by model.predict to
+long side 112 -> 84x112) go through ``python -m model.predict ckpt=none
 model=tiny window.frames=W window.overlap=O``, one child process per length (npz only; the
 video, PLY and MCAP exporters off, as they are not what is measured). Per run: wall time and the
 model time, the child's peak resident memory (``ru_maxrss``), the size of predictions.npz, and
 each window's forward peak (``summary.json`` -> ``window.windows[].forward_peak_bytes``: on CPU the
-growth of the resident high-water mark during the pass, on CUDA the allocator's peak).
+growth of the resident high-water mark during the pass, on CUDA the allocator's peak). ``--repo``
+runs another tree's model.predict on the same inputs (a before/after comparison: ``git worktree
+add --detach /tmp/base main``, then ``--repo /tmp/base``).
 """
 
 from __future__ import annotations
@@ -38,27 +42,42 @@ print("RESULT " + json.dumps({"maxrss_kib": resource.getrusage(resource.RUSAGE_S
 """
 
 
-def write_video(folder: Path, frames: int) -> None:
+def write_video(path: Path, frames: int, hw: tuple[int, int], mp4: bool) -> Path:
+    """The generated video as PNG frames in the folder ``path``, or as ``path``.mp4."""
+    import cv2
+
     from pipeline import synthetic
     from common.image_files import write_image
 
-    folder.mkdir(parents=True, exist_ok=True)
     scene = synthetic.make_scene(seed=0, num_frames=frames, height=96, width=128)
+
+    def frame(t):  # rendered at 96x128 (cheap), scaled up to the size asked for
+        rgb = synthetic.render_frame(scene, t)["rgb"]
+        return rgb if rgb.shape[:2] == hw else cv2.resize(rgb, (hw[1], hw[0]), interpolation=cv2.INTER_LINEAR)
+
+    if mp4:
+        path = path.with_suffix(".mp4")
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (hw[1], hw[0]))
+        for t in range(frames):
+            writer.write(cv2.cvtColor(frame(t), cv2.COLOR_RGB2BGR))
+        writer.release()
+        return path
+    path.mkdir(parents=True, exist_ok=True)
     for t in range(frames):
-        write_image(folder / f"frame_{t:04d}.png", synthetic.render_frame(scene, t)["rgb"])
+        write_image(path / f"frame_{t:04d}.png", frame(t))
+    return path
 
 
 def run(frames: int, args, tmp: Path) -> dict:
-    video = tmp / f"video_{frames}"
-    write_video(video, frames)
+    video = write_video(tmp / f"video_{frames}", frames, args.size, args.video)
     out = tmp / f"out_{frames}"
     cmd = [sys.executable, "-c", CHILD, f"input={video}", "ckpt=none", "model=tiny", f"out={out}", f"device={args.device}",
            f"long_side={args.long_side}", f"window.frames={args.window}", f"window.overlap={args.overlap}",
            "outputs.video=false", "outputs.ply=false", "outputs.mcap=false", "outputs.assignment=false"]
     # one intra-op thread: on a shared 2-core machine two threads contend (x18 slower, measured here)
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": str(args.threads)}
+    env = {**os.environ, "PYTHONPATH": str(args.repo), "OMP_NUM_THREADS": str(args.threads)}
     t0 = dt.datetime.now()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=args.repo)
     wall = (dt.datetime.now() - t0).total_seconds()
     if proc.returncode:
         raise SystemExit(f"model.predict failed on {frames} frames:\n{proc.stderr[-2000:]}")
@@ -79,7 +98,11 @@ def main() -> None:
     ap.add_argument("--long-side", type=int, default=112)
     ap.add_argument("--device", default="cpu", help="model.predict device= (cuda: the allocator's peak per window)")
     ap.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of the model.predict child")
-    ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "RESULTS-predict-long-video.md")
+    ap.add_argument("--size", type=lambda v: tuple(int(x) for x in v.split("x")), default=(96, 128),
+                    help="HxW the video is rendered at")
+    ap.add_argument("--video", action="store_true", help="an MP4 input instead of a folder of PNG frames")
+    ap.add_argument("--repo", type=Path, default=REPO, help="the tree whose model.predict runs (default: this one)")
+    ap.add_argument("--out", type=Path, default=REPO / "perf" / "RESULTS-predict-long-video.md")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         rows = [run(n, args, Path(tmp)) for n in args.frames]
@@ -93,7 +116,8 @@ def main() -> None:
         "Forward peak on CPU = growth of the resident high-water mark during a window's pass: memory the "
         "allocator kept from an earlier window is not counted again, so later windows read lower; the max "
         "over windows is the first window's whole pass (on CUDA the allocator's own peak, per window).",
-        f"Model: tiny, random weights (ckpt=none). Video: pipeline.synthetic rigid scene rendered at 96x128, "
+        f"Code: {args.repo}. Model: tiny, random weights (ckpt=none). Video: pipeline.synthetic rigid scene "
+        f"rendered at 96x128{'' if args.size == (96, 128) else f' and scaled to {args.size[0]}x{args.size[1]}'}, {'an MP4 (mp4v)' if args.video else 'PNG frames in a folder'}, "
         f"long_side={args.long_side} -> {rows[0]['size_hw'][0]}x{rows[0]['size_hw'][1]}. "
         f"window.frames={args.window}, window.overlap={args.overlap}. Outputs: predictions.npz only.", "",
         "| frames | windows | forward peak (max / median of windows) MiB | process peak RSS MiB | predictions.npz MiB | model s | wall s | s per frame |",
