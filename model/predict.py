@@ -9,7 +9,9 @@ Options are ``key=value`` (dotted for nested keys); the defaults and their meani
 (OpenCV). They are resized like the released inference (``model.frames``): the size is taken from
 the first frame, the long side becomes ``long_side`` (518) and the short side the nearest multiple
 of the model's patch size (14; at least one patch), aspect kept, Lanczos resampling (Pillow). The
-model runs on the GPU when there is one. Pictures are drawn by ``common.drawing``, files written by ``model.export``.
+model runs on the GPU when there is one. With windows (``window.*``) the frames are decoded and
+resized window by window (``model.frames.WindowedImages``: one window's frames held, never the
+whole video's); the one pass reads them all first, as the model takes them at once. Pictures are drawn by ``common.drawing``, files written by ``model.export``.
 
 Checkpoints (``ckpt=``, told apart by content in ``model.checkpoint.load_model``):
   * ``none``: a randomly initialised ``model=`` config (``model=tiny`` for smoke tests); the run

@@ -32,8 +32,8 @@ codes in ``track_carry`` (S, H, W) uint8, ``CARRY``):
   a later window's first frame sees it again.
 * window 0's frames are window 0's own tracks (code 0, ``predicted``).
 
-Memory: one window's forward pass and outputs at a time, plus the per-track state (owner, weights,
-anchor point: H x W x (N + 4) numbers). Whole-video arrays go to disk as the windows finish
+Memory: one window's input frames (``model.frames.WindowedImages``), forward pass and outputs at a
+time, plus the per-track state (owner, weights, anchor point: H x W x (N + 4) numbers). Whole-video arrays go to disk as the windows finish
 (``model.window_outputs``), never all in memory.
 """
 
