@@ -132,12 +132,7 @@ def predict(cfg: dict) -> dict:
     if cfg["grouping"]["enabled"]:
         grouping_info = group(out, model, cfg["grouping"], int(cfg["seed"]), arrays)
     files = write_outputs(cfg, out_dir, images, names, fps, arrays, ckpt_info["random_weights"])
-    if cfg["export"]:  # COLMAP / glTF (model/export_scene.py; settings in conf/export_scene.yaml)
-        from .export_scene import export_settings, write_exports
-        from .scene import scene_from_predictions
-
-        scene = scene_from_predictions(dict(arrays, images=images), fps, out_dir.name)
-        files["exports"] = write_exports(scene, out_dir, check_kinds(cfg["export"]), export_settings())
+    write_scene_exports(cfg, out_dir, arrays, images, fps, files)
 
     summary = {"input": str(cfg["input"]), "frames": s, "size_hw": [h, w], "fps": fps, "device": str(device),
                "checkpoint": ckpt_info, "num_bases": int(arrays["weights"].shape[-1]),
@@ -192,6 +187,7 @@ def predict_windowed(cfg, model, ckpt_info, plan, source, fps, device, out_dir, 
     arrays = {**store.open(), "points0": small["points0"], "weights": small["weights"]}
     files.update(write_outputs({**cfg, "outputs": {**cfg["outputs"], "npz": False}}, out_dir, images, names, fps,
                                arrays, ckpt_info["random_weights"]))
+    write_scene_exports(cfg, out_dir, arrays, images, fps, files)
     del arrays, images
     store.remove()
     summary = {"input": str(cfg["input"]), "frames": s, "size_hw": [h, wd], "fps": fps, "device": str(device),
@@ -207,6 +203,20 @@ def predict_windowed(cfg, model, ckpt_info, plan, source, fps, device, out_dir, 
         print(RANDOM_BANNER.format(name=ckpt_info["model"]), file=sys.stderr, flush=True)
     print(f"wrote {out_dir}: {', '.join(k for k in files)} (model {t_model:.2f} s)", flush=True)
     return summary
+
+
+def write_scene_exports(cfg: dict, out_dir: Path, arrays: dict, images, fps: float, files: dict) -> None:
+    """``export=[colmap,glb]``: the COLMAP / glTF files of the run's scene (model/export_scene.py;
+    settings in conf/export_scene.yaml), into ``files["exports"]``; one pass or windowed alike.
+    The scene is built whole (as ``python -m model.export_scene <out>`` builds it), so a very long
+    windowed video's exports cost its whole point cloud in memory."""
+    if not cfg["export"]:
+        return
+    from .export_scene import export_settings, write_exports
+    from .scene import scene_from_predictions
+
+    scene = scene_from_predictions(dict(arrays, images=images), fps, out_dir.name)
+    files["exports"] = write_exports(scene, out_dir, check_kinds(cfg["export"]), export_settings())
 
 
 def group(out, model, g: dict, seed: int, arrays: dict) -> dict:

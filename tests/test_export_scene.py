@@ -141,6 +141,12 @@ def test_exports_of_shards_and_from_model_predict(gt, tmp_path, capsys):
     assert pycolmap.Reconstruction(str(tmp_path / "pred" / "colmap" / "sparse" / "0")).num_images() == 3
     scene = load_scene(tmp_path / "pred")
     assert scene.shape == (3, 56, 56)
+    # windowed, the same exports at the end (they used to be skipped there)
+    summary = predict.main([f"input={frames}", "ckpt=none", "model=tiny", f"out={tmp_path / 'pred_w'}", "long_side=56",
+                            "device=cpu", "outputs.video=false", "outputs.mcap=false", "outputs.ply=false",
+                            "window.frames=2", "window.overlap=1", "export=[colmap,glb]"])
+    assert summary["window"]["windowed"] and set(summary["files"]["exports"]) == {"colmap", "glb"}
+    assert pycolmap.Reconstruction(str(tmp_path / "pred_w" / "colmap" / "sparse" / "0")).num_images() == 3
 
 
 @pytest.mark.parametrize("argv, message", [
