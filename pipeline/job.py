@@ -1,7 +1,8 @@
 """The conversion job: scenes -> groups -> Ray tasks -> atomic shards, manifest and report.
 
 Scenes are listed in a stable order and cut, per split, into groups of `shard.max_samples`
-scenes; group g of split s always writes `<dataset>-<s>-<g:06d>-<part:03d>.tar`, so a rerun
+scenes (never splitting the scenes a reader reads from one input, e.g. a Waymo segment's cameras:
+they go to one task, which decodes the input once, `plan_groups`); group g of split s always writes `<dataset>-<s>-<g:06d>-<part:03d>.tar`, so a rerun
 gives the same shards. Each group is one Ray task (retried when its worker dies) that converts its
 scenes one by one, streams samples into a temporary tar, renames it into place and then writes a
 small state file. A rerun skips groups whose state file matches the configuration, which makes an
@@ -22,7 +23,7 @@ from typing import Callable
 
 from .shards import SCHEMA_VERSION, encode_sample
 from .sources import build_source
-from .sources.base import SceneError, SceneFiltered, SceneRef
+from .sources.base import SceneError, SceneFiltered, SceneRef, convert_scenes, shared_input_runs
 
 STATE_DIR = ".state"
 
@@ -70,13 +71,21 @@ def conversion_settings(cfg: dict) -> dict:
             "resolution": cfg["resolution"], "shard": cfg["shard"]}
 
 
-def plan_groups(refs: list[SceneRef], scenes_per_group: int, settings: dict) -> list[Group]:
+def plan_groups(runs: list[list[SceneRef]], scenes_per_group: int, settings: dict) -> list[Group]:
+    """`runs`: the refs in their stable order, cut into runs that one task converts together (the
+    scenes of one shared input, `base.shared_input_runs`). A group takes whole runs while it holds
+    at most `scenes_per_group` scenes (a longer run is a group of its own); runs of one scene give
+    groups of exactly `scenes_per_group`."""
     groups: list[Group] = []
-    for split in sorted({r.split for r in refs}):
-        split_refs = [r for r in refs if r.split == split]
-        for i in range(0, len(split_refs), scenes_per_group):
-            chunk = split_refs[i:i + scenes_per_group]
-            groups.append(Group(split, i // scenes_per_group, chunk, _fingerprint(settings, chunk)))
+    for split in sorted({r.split for run in runs for r in run}):
+        chunks: list[list[SceneRef]] = []
+        for run in runs:
+            if run[0].split != split:
+                continue
+            if not chunks or (chunks[-1] and len(chunks[-1]) + len(run) > scenes_per_group):
+                chunks.append([])
+            chunks[-1].extend(run)
+        groups.extend(Group(split, i, chunk, _fingerprint(settings, chunk)) for i, chunk in enumerate(chunks))
     return groups
 
 
@@ -147,16 +156,18 @@ def run_group(cfg: dict, group: Group, out_dir: str) -> dict:
         stale.unlink()
     writer = _AtomicShardWriter(split_dir, prefix, cfg["shard"]["max_samples"])
     entries = []
-    for ref in group.scenes:
+    # One iterator per scene; scenes sharing an input (a Waymo segment's cameras) are decoded when
+    # the first of them is read, so that scene's seconds include the shared decoding.
+    for ref, scene_samples in convert_scenes(source, group.scenes):
         entry = {"split": ref.split, "scene": ref.scene_id, "location": ref.location}
         start = time.perf_counter()
         try:
             encoded, report, counts = [], None, None
-            for sample in source.convert(ref):
+            for sample in scene_samples:
                 encoded.append(encode_sample(sample, cfg["shard"]["jpeg_quality"]))
                 report = report or sample.meta.get("report")  # a reader's per-scene counts (frames dropped, ...)
                 counts = sample.meta.get("filter_counts", counts)  # the window filters' counts
-            sample = None  # the last window's arrays are not kept while the next scene converts
+            sample = scene_samples = None  # the last window's arrays are not kept while the next scene converts
             if report:
                 entry["report"] = report
             if not encoded:
@@ -268,7 +279,7 @@ def run_job(cfg: dict, progress: Callable | None = None) -> JobResult:
     if cfg.get("limit"):
         refs = refs[: int(cfg["limit"])]
     settings = conversion_settings(cfg)
-    groups = plan_groups(refs, cfg["shard"]["max_samples"], settings)
+    groups = plan_groups(shared_input_runs(source, refs), cfg["shard"]["max_samples"], settings)
     result = JobResult(dataset_dir)
     states: dict[str, dict] = {}
     todo = []

@@ -35,7 +35,7 @@ def test_every_lidar_return_lands_at_its_known_pixel_and_depth(seg, tmp_path, ca
     """Both returns of both lasers (TOP with its per-pixel pose, FRONT with listed inclinations),
     against OpenCV's own projection (k1 k2 p1 p2 k3) of the known points, nearest per pixel."""
     path = wr.write_v1(tmp_path / "segment-a.tfrecord", seg)
-    builder = waymo_v1.read_segment(path, wr.CAMERAS[cam].name)
+    builder = waymo_v1.read_segment(path, [wr.CAMERAS[cam].name]).take(wr.CAMERAS[cam].name)
     assert not builder.dropped and len(builder.shots) == N
     for i, got in enumerate(_depths(builder, seg)):
         want = wr.expected_depth(seg, i, wr.CAMERAS[cam])
@@ -45,10 +45,10 @@ def test_every_lidar_return_lands_at_its_known_pixel_and_depth(seg, tmp_path, ca
 
 
 def test_v2_components_give_the_v1_depth_with_float32_transforms_and_string_names(seg, tmp_path):
-    v1 = _depths(waymo_v1.read_segment(wr.write_v1(tmp_path / "segment-a.tfrecord", seg), 1), seg)
+    v1 = _depths(waymo_v1.read_segment(wr.write_v1(tmp_path / "segment-a.tfrecord", seg), [1]).take(1), seg)
     for i, kw in enumerate([{}, {"float32_transforms": True, "string_names": True}]):
         split = wr.write_v2(tmp_path / f"v2_{i}" / "training", seg, **kw)
-        builder = waymo_v2.read_segment(split, seg.name, 1)
+        builder = waymo_v2.read_segment(split, seg.name, [1]).take(1)
         assert not builder.dropped
         for a, b in zip(_depths(builder, seg), v1):
             np.testing.assert_array_equal(a > 0, b > 0)
@@ -56,8 +56,8 @@ def test_v2_components_give_the_v1_depth_with_float32_transforms_and_string_name
 
 
 def test_images_and_calibrations_are_found_by_name_not_position(seg, tmp_path):
-    a = waymo_v1.read_segment(wr.write_v1(tmp_path / "segment-a.tfrecord", seg), 2)
-    b = waymo_v1.read_segment(wr.write_v1(tmp_path / "segment-b.tfrecord", seg, image_order=[2, 1]), 2)
+    a = waymo_v1.read_segment(wr.write_v1(tmp_path / "segment-a.tfrecord", seg), [2]).take(2)
+    b = waymo_v1.read_segment(wr.write_v1(tmp_path / "segment-b.tfrecord", seg, image_order=[2, 1]), [2]).take(2)
     for x, y in zip(_depths(a, seg), _depths(b, seg)):
         np.testing.assert_array_equal(x, y)
     assert [s[1].jpeg for s in a.shots.values()] == [seg.frames[i]["images"][2]["jpeg"] for i in range(N)]

@@ -40,6 +40,37 @@ class Source(Protocol):
     def convert(self, ref: SceneRef) -> Iterator[Sample]:
         """The samples of one scene; raises SceneError or SceneFiltered."""
 
+    # Optional, for a reader whose scenes share the decoding of one input (Waymo: the cameras of a
+    # segment): `shared_input(ref)` names the input a scene is read from (None: nothing shared), and
+    # the job gives consecutive refs of one input to one task, which converts them with
+    # `convert_together(refs)`: each ref with its samples' iterator, in order, the iterator raising
+    # that scene's SceneError / SceneFiltered when read (`convert_scenes` below).
+
+
+def shared_input_runs(source, refs: list[SceneRef]) -> list[list[SceneRef]]:
+    """`refs` cut into the runs one task must convert together (consecutive refs of one shared
+    input); one ref per run for a reader without `shared_input`."""
+    key = getattr(source, "shared_input", None)
+    if key is None:
+        return [[r] for r in refs]
+    runs: list[list[SceneRef]] = []
+    for ref in refs:
+        k = key(ref)
+        if runs and k is not None and k == key(runs[-1][-1]):
+            runs[-1].append(ref)
+        else:
+            runs.append([ref])
+    return runs
+
+
+def convert_scenes(source, refs: list[SceneRef]) -> Iterator[tuple[SceneRef, Iterator[Sample]]]:
+    """Each ref of a task with its samples' iterator, in order (`convert_together` where the reader
+    has it). Nothing is converted before an iterator is read."""
+    together = getattr(source, "convert_together", None)
+    if together is not None:
+        return together(refs)
+    return ((ref, source.convert(ref)) for ref in refs)
+
 
 def sanitise_key(text: str) -> str:
     """A WebDataset key part: no dots (the reader splits at the first dot), no path separators."""

@@ -28,6 +28,7 @@ from __future__ import annotations
 import re
 import struct
 import zlib
+from itertools import groupby
 from pathlib import Path
 from typing import Iterator
 
@@ -36,7 +37,7 @@ import numpy as np
 from ..shards import Sample
 from ..static_windows import StaticOptions, iter_static_samples
 from ..windows import TrackScene
-from . import waymo_lidar, waymo_v1, waymo_v2
+from . import waymo_lidar, waymo_scene, waymo_v1, waymo_v2
 from .base import SceneError, SceneRef, in_order, require_folder, sanitise_key
 from .conversions import first_image_hw, image_loaders, load_npz
 
@@ -156,16 +157,20 @@ class WaymoSource:
             raise ValueError(f"dataset.pose_axes must be opencv or waymo, got {pose_axes!r}")
         self.root, self.options, self.splits, self.layout = Path(root), options, splits, layout
         self.cameras, self.pose_axes = tuple(int(c) for c in cameras), pose_axes
+        self._detected: str | None = None
 
     def detect_layout(self) -> str:
         """`auto`: v1 where tfrecords are, v2 where parquet components are, else preprocessed."""
         if self.layout != "auto":
             return self.layout
-        if next(self.root.glob("*.tfrecord"), None) or next(self.root.glob("*/*.tfrecord"), None):
-            return "v1"
-        if next(self.root.glob("*/camera_image/*.parquet"), None):
-            return "v2"
-        return "preprocessed"
+        if self._detected is None:  # asked once per scene ref (shared_input): the root is looked at once
+            if next(self.root.glob("*.tfrecord"), None) or next(self.root.glob("*/*.tfrecord"), None):
+                self._detected = "v1"
+            elif next(self.root.glob("*/camera_image/*.parquet"), None):
+                self._detected = "v2"
+            else:
+                self._detected = "preprocessed"
+        return self._detected
 
     def list_scenes(self) -> list[SceneRef]:
         require_folder(self.root)
@@ -197,24 +202,35 @@ class WaymoSource:
                     refs.append(SceneRef(sanitise_key(f"{seq.name}_cam{cam}"), split, str(seq)))
         return refs
 
+    def shared_input(self, ref: SceneRef) -> str | None:
+        """The segment a release camera scene is read from: its cameras are converted in one task,
+        from one pass over the segment (`convert_together`). CUT3R's layout: nothing shared."""
+        if self.detect_layout() not in ("v1", "v2"):
+            return None
+        return f"{ref.location}:{ref.extra.get('segment', '')}"
+
+    def convert_together(self, refs: list[SceneRef]) -> Iterator[tuple[SceneRef, Iterator[Sample]]]:
+        """Each ref with its samples, in order. The cameras of a segment share one pass over its
+        files (the LiDAR decoded once per frame), run when the first of them is converted; a
+        broken segment fails each of them with its reason, a broken camera only itself."""
+        for key, run in groupby(refs, self.shared_input):
+            run = list(run)
+            segment = _SegmentPass(self, run) if key is not None else None
+            for ref in run:
+                yield ref, self._samples(ref, segment)
+
+    def _samples(self, ref: SceneRef, segment: "_SegmentPass | None") -> Iterator[Sample]:
+        scene = segment.scene(ref) if segment is not None else self.read_scene(ref)
+        yield from iter_static_samples(scene, self.options, world_down=WORLD_DOWN)
+
     def read_scene(self, ref: SceneRef) -> TrackScene:
-        layout = self.detect_layout()
-        if layout in ("v1", "v2"):
-            cam = int(ref.scene_id.rsplit("_cam", 1)[1])
-            try:
-                if layout == "v1":
-                    builder = waymo_v1.read_segment(Path(ref.location), cam)
-                else:
-                    segment = ref.extra.get("segment") or ref.scene_id.rsplit("_cam", 1)[0]
-                    builder = waymo_v2.read_segment(Path(ref.location), segment, cam)
-            except (waymo_lidar.WaymoError, OSError) as exc:
-                raise SceneError(str(exc)) from exc
-            return builder.scene(self.name, ref, layout)
+        if self.detect_layout() in ("v1", "v2"):
+            return _SegmentPass(self, [ref]).scene(ref)
         return self._preprocessed(ref)
 
     def _preprocessed(self, ref: SceneRef) -> TrackScene:
         seq = Path(ref.location)
-        cam = int(ref.scene_id.rsplit("_cam", 1)[1])
+        cam = _camera(ref)
         frames = sorted((int(m.group(1)), p) for p in seq.iterdir()
                         if (m := FRAME.match(p.name)) and int(m.group(2)) == cam)
         rgb_files, depth_files, ks, poses = [], [], [], []
@@ -239,4 +255,38 @@ class WaymoSource:
                                                                          "segment": seq.name, "camera": cam}})
 
     def convert(self, ref: SceneRef) -> Iterator[Sample]:
-        yield from iter_static_samples(self.read_scene(ref), self.options, world_down=WORLD_DOWN)
+        yield from self._samples(ref, None)
+
+
+def _camera(ref: SceneRef) -> int:
+    return int(ref.scene_id.rsplit("_cam", 1)[1])
+
+
+class _SegmentPass:
+    """The camera scenes of one release segment (v1 file, or v2 split folder and segment name), read
+    in one pass when the first of them is asked for; each camera's builder is handed out once."""
+
+    def __init__(self, source: WaymoSource, refs: list[SceneRef]):
+        self.source, self.layout, self.ref = source, source.detect_layout(), refs[0]
+        self.cameras = [_camera(r) for r in refs]
+        self.cameras_of: waymo_scene.SegmentCameras | None = None
+        self.failure: Exception | None = None
+
+    def _read(self) -> waymo_scene.SegmentCameras:
+        location = Path(self.ref.location)
+        if self.layout == "v1":
+            return waymo_v1.read_segment(location, self.cameras)
+        segment = self.ref.extra.get("segment") or self.ref.scene_id.rsplit("_cam", 1)[0]
+        return waymo_v2.read_segment(location, segment, self.cameras)
+
+    def scene(self, ref: SceneRef) -> TrackScene:
+        if self.cameras_of is None and self.failure is None:
+            try:
+                self.cameras_of = self._read()
+            except (waymo_lidar.WaymoError, OSError) as exc:
+                self.failure = SceneError(str(exc))
+            except Exception as exc:  # a reader bug: each camera's scene fails with it (job.run_group)
+                self.failure = exc
+        if self.failure is not None:
+            raise self.failure
+        return self.cameras_of.take(_camera(ref)).scene(self.source.name, ref, self.layout)

@@ -1,9 +1,11 @@
-"""One camera of one Waymo segment, from the release's own data (v1 or v2), as a `windows.TrackScene`.
+"""The cameras of one Waymo segment, from the release's own data (v1 or v2), each as a `windows.TrackScene`.
 
-The layout readers (waymo_v1.py, waymo_v2.py) hand each frame's camera image and vehicle pose, then
-each laser scan, to `CameraSceneBuilder`; it projects the scans into the camera right away
-(waymo_lidar.py) and keeps only the sparse depth and the JPEG bytes per frame, so memory holds one
-scan at a time plus the camera's frames. A frame whose data is broken or missing is dropped with its
+The layout readers (waymo_v1.py, waymo_v2.py) read a segment once for all the wanted cameras
+(`SegmentCameras`): they hand each frame's camera images and vehicle pose to each camera's
+`CameraSceneBuilder`, then each laser scan to `SegmentCameras.add_scan`, which turns its range
+images into world points once and projects them into every camera that kept the frame right away
+(waymo_lidar.py). A builder keeps only the sparse depth and the JPEG bytes per frame, so memory holds
+one scan's points at a time plus the cameras' frames. A frame whose data is broken or missing is dropped with its
 reason counted (the scene's `report` in report.json); the rest of the scene is written.
 
 Conventions converted here, once: the camera pose at the time its principal point was exposed
@@ -85,19 +87,9 @@ class CameraSceneBuilder:
         self.depth[ts] = wl.FrameDepth()
         return True
 
-    def add_scan(self, ts: int, scan: wl.LaserScan) -> None:
-        if ts not in self.shots:
-            return  # the frame was dropped (or has no image of this camera): already counted
-        if scan.name not in self.segment.lasers:
-            self.drop(ts, "bad_lidar", f"laser {scan.name} has no calibration")
-            return
-        frame_pose, _, motion = self.shots[ts]
-        try:
-            points = wl.range_image_points(scan, self.segment.lasers[scan.name], frame_pose)
-        except wl.WaymoError as exc:
-            self.drop(ts, "bad_lidar", str(exc))
-            return
-        found = wl.camera_depth(points, self.calib, motion)
+    def add_points(self, ts: int, points: np.ndarray) -> None:
+        """One laser scan of a kept frame, as world points (`SegmentCameras.add_scan`)."""
+        found = wl.camera_depth(points, self.calib, self.shots[ts][2])
         self.depth[ts].add(found.pixels, found.depth)
         self.scans[ts] += 1
 
@@ -111,6 +103,8 @@ class CameraSceneBuilder:
         return ts == self.projection_frame
 
     def check_projection(self, ts: int, scan: wl.LaserScan, projections: list) -> None:
+        if ts not in self.shots:
+            return  # the frame was dropped by an earlier scan of it: no check (the note says so)
         frame_pose, _, motion = self.shots[ts]
         try:
             dist = wl.release_projection_distance(scan, self.segment.lasers[scan.name], frame_pose, projections,
@@ -165,3 +159,52 @@ class CameraSceneBuilder:
                               "distortion_k1_k2_p1_p2_k3": [float(x) for x in self.calib.intrinsic[4:9]],
                               "rolling_shutter_direction": int(self.calib.rolling_shutter_direction),
                               "depth": "nearest LiDAR return per pixel (both returns, all lasers)"}})
+
+
+class SegmentCameras:
+    """The wanted cameras of one segment, fed by one pass over its frames. A camera the segment has
+    no calibration for fails alone (`failed`: its reason); the others are built side by side."""
+
+    def __init__(self, segment: wl.Segment, cameras: list[int]):
+        self.segment = segment
+        self.builders: dict[int, CameraSceneBuilder] = {}
+        self.failed: dict[int, SceneError] = {}
+        for cam in cameras:
+            try:
+                self.builders[cam] = CameraSceneBuilder(segment, cam)
+            except SceneError as exc:
+                self.failed[cam] = exc
+
+    def drop(self, ts: int | None, reason: str, message: str | None = None) -> None:
+        """A frame (or an unlocatable record) lost to every camera."""
+        for builder in self.builders.values():
+            builder.drop(ts, reason, message)
+
+    def keeping(self, ts: int) -> list[CameraSceneBuilder]:
+        return [b for b in self.builders.values() if ts in b.shots]
+
+    def add_scan(self, ts: int, scan: wl.LaserScan) -> None:
+        """The scan's range images become world points once (most of a frame's cost), then depth in
+        every camera that kept the frame; a broken scan drops the frame in each of them."""
+        builders = self.keeping(ts)
+        if not builders:
+            return  # the frame was dropped (or has no image of a wanted camera): already counted
+        if scan.name not in self.segment.lasers:
+            for b in builders:
+                b.drop(ts, "bad_lidar", f"laser {scan.name} has no calibration")
+            return
+        frame_pose = builders[0].shots[ts][0]  # the frame's vehicle pose: the same in every camera
+        try:
+            points = wl.range_image_points(scan, self.segment.lasers[scan.name], frame_pose)
+        except wl.WaymoError as exc:
+            for b in builders:
+                b.drop(ts, "bad_lidar", str(exc))
+            return
+        for b in builders:
+            b.add_points(ts, points)
+
+    def take(self, camera: int) -> CameraSceneBuilder:
+        """A camera's builder, handed over once (its frames are then the caller's to free)."""
+        if camera in self.failed:
+            raise self.failed.pop(camera)
+        return self.builders.pop(camera)

@@ -24,7 +24,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message, message_fa
 
 from . import tfrecord
 from . import waymo_lidar as wl
-from .waymo_scene import CameraSceneBuilder
+from .waymo_scene import SegmentCameras
 
 PACKAGE = "sm4rt.waymo_v1"
 # message -> (field, number, type, repeated, message type); numbers as in dataset.proto.
@@ -150,9 +150,9 @@ def scans_of(frame) -> Iterator[wl.LaserScan]:
         yield wl.LaserScan(laser.name, returns, pose)
 
 
-def read_segment(path: Path, camera: int) -> CameraSceneBuilder:
-    """One camera of one segment file, every record read once."""
-    builder, early = None, []  # early: bad records before the first Frame (which gives the calibrations)
+def read_segment(path: Path, cameras: list[int]) -> SegmentCameras:
+    """The wanted cameras of one segment file, every record read and every range image decoded once."""
+    seg, early = None, []  # early: bad records before the first Frame (which gives the calibrations)
     for rec in tfrecord.iter_records(path, errors="report"):
         try:
             if rec.error is not None:
@@ -160,41 +160,55 @@ def read_segment(path: Path, camera: int) -> CameraSceneBuilder:
             frame = Frame.FromString(rec.data)
         except (wl.WaymoError, message.DecodeError) as exc:
             reason = str(exc) if rec.error is not None else f"{path}, record {rec.index}: not a Frame ({exc})"
-            if builder is None:
+            if seg is None:
                 early.append(reason)
             else:
-                builder.drop(None, "unreadable_record", reason)
+                seg.drop(None, "unreadable_record", reason)
             continue
-        if builder is None:
+        if seg is None:
             if not frame.context.camera_calibrations:
                 raise wl.WaymoError(f"{path.name}: record {rec.index} has no camera calibrations in its context")
-            builder = CameraSceneBuilder(segment_of(frame.context, path.stem), camera)
+            seg = SegmentCameras(segment_of(frame.context, path.stem), cameras)
             for reason in early:
-                builder.drop(None, "unreadable_record", reason)
+                seg.drop(None, "unreadable_record", reason)
+        if not seg.builders:
+            break  # every wanted camera has failed already (no calibration)
         ts = int(frame.timestamp_micros)
         try:
             pose = wl.transform(frame.pose.transform, "frame pose") if len(frame.pose.transform) else None
-            shot = next((shot_of(im) for im in frame.images if im.name == camera), None)  # by name, not position
         except wl.WaymoError as exc:
-            builder.drop(ts, "bad_pose", str(exc))
+            seg.drop(ts, "bad_pose", str(exc))
             continue
-        if not builder.add_frame(ts, pose, shot):
+        kept = []
+        for cam, builder in seg.builders.items():
+            try:
+                shot = next((shot_of(im) for im in frame.images if im.name == cam), None)  # by name, not position
+            except wl.WaymoError as exc:
+                builder.drop(ts, "bad_pose", str(exc))
+                continue
+            if builder.add_frame(ts, pose, shot):
+                kept.append(builder)
+        if not kept:
             continue
         try:
             scans = list(scans_of(frame))
         except wl.WaymoError as exc:
-            builder.drop(ts, "bad_lidar", str(exc))
+            for builder in kept:
+                builder.drop(ts, "bad_lidar", str(exc))
             continue
-        check = builder.wants_projection_check(ts)
+        checking = [b for b in kept if b.wants_projection_check(ts)]
         for scan, laser in zip(scans, frame.lasers):
-            builder.add_scan(ts, scan)
-            if check and laser.ri_return1.camera_projection_compressed:
+            seg.add_scan(ts, scan)
+            if checking and laser.ri_return1.camera_projection_compressed:
                 try:
                     cp = matrix_int32(laser.ri_return1.camera_projection_compressed, f"laser {laser.name} projection")
                 except wl.WaymoError as exc:
-                    builder.projection = {"error": str(exc)}
+                    for builder in checking:
+                        builder.projection = {"error": str(exc)}
                     continue
-                builder.check_projection(ts, wl.LaserScan(scan.name, scan.returns[:1], scan.pixel_pose), [cp])
-    if builder is None:
+                first = wl.LaserScan(scan.name, scan.returns[:1], scan.pixel_pose)
+                for builder in checking:
+                    builder.check_projection(ts, first, [cp])
+    if seg is None:
         raise wl.WaymoError(f"{path.name}: no readable Frame record" + (f" ({early[0]})" if early else ""))
-    return builder
+    return seg

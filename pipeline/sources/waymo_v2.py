@@ -24,8 +24,8 @@ their enum names too):
   depth comes from this reader's projection (waymo_lidar.py), as for v1; the release's is compared
   with it on the first frame (a calibration or convention error fails the scene).
 
-Memory: camera images and LiDAR are streamed in record batches; only this camera's JPEG bytes and
-each frame's sparse depth are kept. The TOP pixel poses are joined to the scans by timestamp from a
+Memory: camera images and LiDAR are streamed in record batches; only the wanted cameras' JPEG bytes
+and each frame's sparse depth are kept. The TOP pixel poses are joined to the scans by timestamp from a
 second stream, holding only rows that arrive before their scan (both files are written in frame order).
 """
 from __future__ import annotations
@@ -38,7 +38,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import waymo_lidar as wl
-from .waymo_scene import CameraSceneBuilder
+from .waymo_scene import SegmentCameras
 
 COMPONENTS = ("camera_image", "camera_calibration", "lidar", "lidar_calibration", "lidar_pose", "vehicle_pose")
 SEGMENT, TIMESTAMP, CAMERA, LASER = "key.segment_context_name", "key.frame_timestamp_micros", "key.camera_name", "key.laser_name"
@@ -163,8 +163,11 @@ class _PixelPoses:
         return self.pending.pop(ts)
 
 
-def read_segment(split_dir: Path, segment: str, camera: int) -> CameraSceneBuilder:
-    builder = CameraSceneBuilder(segment_of(split_dir, segment), camera)
+def read_segment(split_dir: Path, segment: str, cameras: list[int]) -> SegmentCameras:
+    """The wanted cameras of one segment, each component file read and each range image decoded once."""
+    seg = SegmentCameras(segment_of(split_dir, segment), cameras)
+    if not seg.builders:
+        return seg  # every wanted camera has failed already (no calibration)
     vp = read_table(component_path(split_dir, "vehicle_pose", segment), [TIMESTAMP, VEHICLE_POSE])
     frame_poses = dict(zip((int(t) for t in vp[TIMESTAMP]), vp[VEHICLE_POSE]))
     rs = f"{IMAGE}.rolling_shutter_params"
@@ -172,39 +175,45 @@ def read_segment(split_dir: Path, segment: str, camera: int) -> CameraSceneBuild
                   *(f"{IMAGE}.velocity.linear_velocity.{a}" for a in "xyz"),
                   *(f"{IMAGE}.velocity.angular_velocity.{a}" for a in "xyz"),
                   f"{rs}.shutter", f"{rs}.camera_trigger_time", f"{rs}.camera_readout_done_time"]
-    shots: dict[int, wl.CameraShot] = {}
-    bad: set[int] = set()
+    shots: dict[int, dict[int, wl.CameraShot]] = {cam: {} for cam in seg.builders}
+    bad: dict[int, set[int]] = {cam: set() for cam in seg.builders}
     for row in iter_rows(component_path(split_dir, "camera_image", segment), image_cols):
         ts = int(row[TIMESTAMP])
-        if wl.enum_value(row[CAMERA], wl.CAMERA_NAMES, "camera") != camera:
-            builder.frames_seen.add(ts)
+        camera = wl.enum_value(row[CAMERA], wl.CAMERA_NAMES, "camera")
+        for builder in seg.builders.values():
+            if builder.camera != camera:
+                builder.frames_seen.add(ts)
+        if camera not in seg.builders:
             continue
         try:
-            shots[ts] = wl.CameraShot(
+            shots[camera][ts] = wl.CameraShot(
                 camera, row[f"{IMAGE}.image"], wl.transform(row[f"{IMAGE}.pose.transform"], "camera image pose"),
                 np.array([row[f"{IMAGE}.velocity.linear_velocity.{a}"] for a in "xyz"]
                          + [row[f"{IMAGE}.velocity.angular_velocity.{a}"] for a in "xyz"], np.float64),
                 float(row[f"{IMAGE}.pose_timestamp"]), float(row[f"{rs}.shutter"]),
                 float(row[f"{rs}.camera_trigger_time"]), float(row[f"{rs}.camera_readout_done_time"]))
         except (wl.WaymoError, TypeError) as exc:  # TypeError: a null field
-            builder.drop(ts, "bad_image", f"camera_image row: {exc}")
-            bad.add(ts)
-    for ts in sorted((set(frame_poses) | set(shots) | builder.frames_seen) - bad):
-        pose = frame_poses.get(ts)
-        try:
-            pose = None if pose is None else wl.transform(pose, "vehicle pose")
-        except wl.WaymoError as exc:
-            builder.drop(ts, "bad_pose", str(exc))
-            continue
-        builder.add_frame(ts, pose, shots.get(ts))
-    projections = _release_projections(split_dir, segment, builder)
+            seg.builders[camera].drop(ts, "bad_image", f"camera_image row: {exc}")
+            bad[camera].add(ts)
+    for cam, builder in seg.builders.items():
+        for ts in sorted((set(frame_poses) | set(shots[cam]) | builder.frames_seen) - bad[cam]):
+            pose = frame_poses.get(ts)
+            try:
+                pose = None if pose is None else wl.transform(pose, "vehicle pose")
+            except wl.WaymoError as exc:
+                builder.drop(ts, "bad_pose", str(exc))
+                continue
+            builder.add_frame(ts, pose, shots[cam].get(ts))
+    del shots  # the kept frames' shots are the builders' now
+    projections = _release_projections(split_dir, segment, seg)
     poses = _PixelPoses(component_path(split_dir, "lidar_pose", segment))
     r1, r2 = f"{LIDAR}.range_image_return1", f"{LIDAR}.range_image_return2"
     for row in iter_rows(component_path(split_dir, "lidar", segment),
                          [TIMESTAMP, LASER, f"{r1}.values", f"{r1}.shape", f"{r2}.values", f"{r2}.shape"],
                          optional=(f"{r2}.values", f"{r2}.shape")):
         ts = int(row[TIMESTAMP])
-        if ts not in builder.shots:
+        kept = seg.keeping(ts)
+        if not kept:
             continue
         try:
             name = wl.enum_value(row[LASER], wl.LASER_NAMES, "laser")
@@ -217,33 +226,44 @@ def read_segment(split_dir: Path, segment: str, camera: int) -> CameraSceneBuild
                     raise wl.WaymoError("no lidar_pose row for the TOP laser")
                 pixel_pose = _range_image(pose_row, f"{LIDAR_POSE}.range_image_return1", "TOP range image pose")
         except wl.WaymoError as exc:
-            builder.drop(ts, "bad_lidar", str(exc))
+            for builder in kept:
+                builder.drop(ts, "bad_lidar", str(exc))
             continue
-        scan = wl.LaserScan(name, returns, pixel_pose)
-        builder.add_scan(ts, scan)
-        if name in projections and builder.wants_projection_check(ts):
-            builder.check_projection(ts, wl.LaserScan(name, returns[:1], pixel_pose), [projections[name]])
-    return builder
+        seg.add_scan(ts, wl.LaserScan(name, returns, pixel_pose))
+        if name in projections.get(ts, {}):
+            first = wl.LaserScan(name, returns[:1], pixel_pose)
+            for builder in kept:
+                if builder.wants_projection_check(ts):
+                    builder.check_projection(ts, first, [projections[ts][name]])
+    return seg
 
 
-def _release_projections(split_dir: Path, segment: str, builder: CameraSceneBuilder) -> dict[int, np.ndarray]:
-    """The first kept frame's `lidar_camera_projection` rows (first returns), by laser; {} when the
-    component is not among the files (it is optional here: only the projection check reads it)."""
+def _release_projections(split_dir: Path, segment: str, seg: SegmentCameras) -> dict[int, dict[int, np.ndarray]]:
+    """Each camera's first kept frame's `lidar_camera_projection` rows (first returns), by frame and
+    laser (one row holds every camera's projection); {} when the component is not among the files
+    (it is optional here: only the projection check reads it)."""
     path = split_dir / "lidar_camera_projection" / f"{segment}.parquet"
-    if not path.is_file() or not builder.shots:
+    if not path.is_file():
         return {}
-    first = min(builder.shots)
-    builder.projection_frame = first
+    firsts: dict[int, list] = {}
+    for builder in seg.builders.values():
+        if builder.shots:
+            builder.projection_frame = min(builder.shots)
+            firsts.setdefault(builder.projection_frame, []).append(builder)
+    if not firsts:
+        return {}
     prefix = f"{PROJECTION}.range_image_return1"
-    out = {}
+    out: dict[int, dict[int, np.ndarray]] = {}
     for row in iter_rows(path, [TIMESTAMP, LASER, f"{prefix}.values", f"{prefix}.shape"]):
         ts = int(row[TIMESTAMP])
-        if ts == first:
+        if ts in firsts:
             try:
-                out[wl.enum_value(row[LASER], wl.LASER_NAMES, "laser")] = _range_image(row, prefix, "camera projection")
+                laser = wl.enum_value(row[LASER], wl.LASER_NAMES, "laser")
+                out.setdefault(ts, {})[laser] = _range_image(row, prefix, "camera projection")
             except wl.WaymoError as exc:
-                builder.projection = {"error": str(exc)}
-                return {}
-        elif out:  # written in frame order: the frame's rows are behind us
+                for builder in firsts.pop(ts):
+                    builder.projection = {"error": str(exc)}
+                out.pop(ts, None)
+        elif set(out) >= set(firsts):  # written in frame order: the frames' rows are behind us
             break
     return out
