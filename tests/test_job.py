@@ -160,3 +160,23 @@ def test_exit_status_reports_failures(raw_root, tmp_path):
                        "resolution.long_side=112", "progress=false")
     assert proc.returncode == 1
     assert "failed: train/bad: metadata.json is missing" in proc.stdout
+
+
+def test_groups_take_whole_runs_of_a_shared_input():
+    """Scenes read from one input (a Waymo segment's cameras) go to one task; runs of one scene
+    cut into exactly `scenes_per_group`, as before runs existed."""
+    from pipeline.job import plan_groups
+    from pipeline.sources.base import SceneRef
+
+    def refs(names, split="train"):
+        return [SceneRef(n, split, n) for n in names]
+
+    singles = [[r] for r in refs("abcde")]
+    assert [[r.scene_id for r in g.scenes] for g in plan_groups(singles, 2, {})] == [["a", "b"], ["c", "d"], ["e"]]
+    runs = [refs(["s1_cam1", "s1_cam2", "s1_cam3"]), refs(["s2_cam1", "s2_cam2"]), refs(["s3_cam1"]),
+            refs(["v_cam1"], "val")]
+    groups = plan_groups(runs, 4, {})
+    assert [(g.name, [r.scene_id for r in g.scenes]) for g in groups] == [
+        ("train-000000", ["s1_cam1", "s1_cam2", "s1_cam3"]), ("train-000001", ["s2_cam1", "s2_cam2", "s3_cam1"]),
+        ("val-000000", ["v_cam1"])]
+    assert [len(g.scenes) for g in plan_groups(runs[:1], 2, {})] == [3]  # a longer run: a group of its own

@@ -258,3 +258,67 @@ def test_scene_ref_of_unknown_camera_fails_with_its_reason(seg, tmp_path):
 
     with pytest.raises(SceneError, match="no calibration for camera 3"):
         src.read_scene(SceneRef("segment-a_cam3", "train", str(tmp_path / "segment-a.tfrecord")))
+
+
+# --------------------------------------------------------------------------- a segment's cameras in one pass
+
+
+def _members(out) -> dict[str, bytes]:
+    """{member name: bytes} of every shard of a job (which tar holds a sample aside)."""
+    import tarfile
+
+    got = {}
+    for tar in sorted((out / "waymo").rglob("*.tar")):
+        with tarfile.open(tar) as t:
+            got.update({m.name: t.extractfile(m).read() for m in t.getmembers()})
+    return got
+
+
+@pytest.mark.parametrize("layout", ["v1", "v2"])
+def test_cameras_of_a_segment_share_one_lidar_decode_and_give_the_bytes_of_each_alone(seg, tmp_path, monkeypatch,
+                                                                                     layout):
+    """Both cameras in one task: each range image becomes points once per frame (not once per
+    camera), and every shard member is the byte-for-byte one of that camera converted alone."""
+    if layout == "v1":
+        wr.write_v1(tmp_path / "d" / "training" / "segment-a.tfrecord", seg)
+    else:
+        wr.write_v2(tmp_path / "d" / "training", seg)
+    decoded = []
+    to_points = wl.range_image_points
+
+    def counted(scan, *args, with_index=False):
+        if not with_index:  # with_index: the release-projection check's first returns of one frame per camera
+            decoded.append(scan.name)
+        return to_points(scan, *args, with_index=with_index)
+
+    monkeypatch.setattr(wl, "range_image_points", counted)
+    both, rep, _ = run(tmp_path / "d", tmp_path / "both", cameras=[1, 2])
+    assert both.count("written") == 2 and sorted(decoded) == sorted([las.name for las in wr.LASERS] * N)
+    assert len({tuple(s["shards"]) for s in both.scenes}) == 1  # one task
+    joint = _members(tmp_path / "both")
+    alone = {}
+    for cam in (1, 2):
+        run(tmp_path / "d", tmp_path / f"cam{cam}", cameras=[cam])
+        alone.update(_members(tmp_path / f"cam{cam}"))
+    assert len(joint) > 10 and joint.keys() == alone.keys()
+    for name in joint:
+        assert joint[name] == alone[name], name
+
+
+def test_a_broken_camera_fails_alone_and_a_broken_segment_fails_each_camera(seg, tmp_path):
+    """Camera 3 has no calibration: only its scene fails; a file that is no tfrecord fails all
+    three of its scenes, each with the reason. A rerun reuses every task's output."""
+    root = tmp_path / "d" / "training"
+    wr.write_v1(root / "segment-a.tfrecord", seg)
+    (root / "segment-c.tfrecord").write_bytes(b"\1" * 40)
+    result, rep, got = run(tmp_path / "d", tmp_path / "out", cameras=[1, 2, 3])
+    assert sorted(got) == ["segment-a_cam1", "segment-a_cam2"]
+    assert [s["scene"] for s in result.scenes] == [f"segment-{s}_cam{c}" for s in "ac" for c in (1, 2, 3)]
+    assert rep["segment-a_cam3"]["status"] == "failed" and "no calibration for camera 3" in rep["segment-a_cam3"]["reason"]
+    for cam in (1, 2, 3):
+        assert rep[f"segment-c_cam{cam}"]["status"] == "failed"
+        assert "segment-c.tfrecord: no readable Frame record" in rep[f"segment-c_cam{cam}"]["reason"]
+    again, rep_again, _ = run(tmp_path / "d", tmp_path / "out", cameras=[1, 2, 3])
+    assert again.reused_groups == 2  # a group per segment (3 scenes each, shard.max_samples 2)
+    assert [{k: v for k, v in s.items() if k != "seconds"} for s in again.scenes] == \
+        [{k: v for k, v in s.items() if k != "seconds"} for s in result.scenes]
