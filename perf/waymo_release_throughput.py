@@ -1,15 +1,15 @@
-"""dataset=waymo as released (v1 tfrecords, v2 parquet): seconds and peak memory per camera scene.
+"""dataset=waymo as released (v1 tfrecords, v2 parquet): seconds and peak memory per segment.
 
-    python perf/waymo_release_throughput.py [--frames 10] [--window FRAMES] [--long-side 518]
+    python perf/waymo_release_throughput.py [--frames 10] [--cameras 5] [--window FRAMES] [--long-side 518]
 
 One segment at the release's sizes is generated in the release's bytes (tests/waymo_release.py):
 five 1920x1280 cameras (the release's side cameras are 1920x886: a slight overestimate), the TOP
 lidar's 64x2650 range images with their per-pixel pose and four 200x600 short-range lasers, two
-returns each. Each conversion of one camera scene (one window of all frames) runs in a fresh
-subprocess (in-process job, num_workers=0: one core, one Ray task's work; windows of `--window`
-frames, default all) that reports its seconds
-and its peak RSS above the RSS after imports. A release segment has about 198 frames; the per-frame
-cost measured here scales the sizing in docs/cluster.md ("Sizing on paper").
+returns each. The conversion of the segment's first `--cameras` camera scenes (`dataset.cameras`;
+windows of `--window` frames, default all) runs in a fresh subprocess (in-process job,
+num_workers=0: one core, what one Ray task does) that reports its seconds and its peak RSS above the
+RSS after imports. A release segment has about 198 frames; the per-frame cost measured here scales
+the sizing in docs/cluster.md ("Sizing on paper").
 """
 from __future__ import annotations
 
@@ -50,11 +50,11 @@ def segment(frames: int):
     return wr.make_segment(frames, cameras=cams, lasers=[top] + short, hw=HW)
 
 
-def config(root: Path, out: Path, long_side: int, frames: int) -> dict:
-    """`frames`: the window length."""
+def config(root: Path, out: Path, long_side: int, frames: int, cameras: int) -> dict:
+    """`frames`: the window length; `cameras`: cameras 1..cameras of the segment."""
     from pipeline.sources import job_config
 
-    return job_config("waymo", root, layout="auto", cameras=[1], window={"window_length": frames, "min_window_frames": 2, "frame_stride": 1},
+    return job_config("waymo", root, layout="auto", cameras=list(range(1, cameras + 1)), window={"window_length": frames, "min_window_frames": 2, "frame_stride": 1},
                       job={"output_dir": str(out), "num_workers": 0, "progress": False,
                            "resolution": {"long_side": long_side}, "shard": {"max_samples": 1},
                            "ray": {"max_retries": 1, "object_store_memory": 200 * 2**20}})
@@ -69,7 +69,8 @@ def child(args) -> None:
 
     baseline = _status_mb("VmRSS")
     start = time.perf_counter()
-    result = run_job(config(Path(args.root), Path(args.out), args.long_side, args.window or args.frames), None)
+    result = run_job(config(Path(args.root), Path(args.out), args.long_side, args.window or args.frames, args.cameras),
+                     None)
     seconds = time.perf_counter() - start
     print(json.dumps({"seconds": seconds, "written": result.count("written"), "failed": result.failed,
                       "shard_bytes": sum(p["bytes"] for p in result.shards),
@@ -89,6 +90,7 @@ def _status_mb(field: str) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--cameras", type=int, default=5, choices=range(1, 6), help="camera scenes of the segment (1-5)")
     ap.add_argument("--window", type=int, default=None)
     ap.add_argument("--long-side", type=int, default=518)
     ap.add_argument("--child", action="store_true")
@@ -111,7 +113,7 @@ def main() -> None:
         for layout in ("v1", "v2"):
             out = subprocess.run([sys.executable, __file__, "--child", "--root", str(Path(tmp) / layout),
                                   "--out", str(Path(tmp) / f"out_{layout}"), "--frames", str(args.frames),
-                                  "--long-side", str(args.long_side),
+                                  "--long-side", str(args.long_side), "--cameras", str(args.cameras),
                                   *(["--window", str(args.window)] if args.window else [])], capture_output=True, text=True,
                                  env={**os.environ, "PYTHONPATH": str(ROOT)})
             if out.returncode:
@@ -119,16 +121,17 @@ def main() -> None:
             r = json.loads(out.stdout.strip().splitlines()[-1])
             rows.append((layout, r))
             print(layout, r, flush=True)
+    n, f = args.cameras, args.frames
     print(f"\nmachine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, python "
-          f"{platform.python_version()}; date {datetime.date.today()}; one camera scene of {args.frames} frames, "
-          f"windows of {args.window or args.frames}, long side {args.long_side}")
-    print("| layout | frames | seconds per camera scene | seconds per frame | scenes/s | peak RSS MB | above imports MB "
-          "| shard MB |")
-    print("|---|---|---|---|---|---|---|---|")
+          f"{platform.python_version()}; date {datetime.date.today()}; {n} camera scene(s) of one segment, {f} frames, "
+          f"windows of {args.window or f}, long side {args.long_side}")
+    print("| layout | cameras | frames | s per segment | s per camera scene | s per segment frame (all cameras) "
+          "| s per camera frame | peak RSS MB | above imports MB | shard MB |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for layout, r in rows:
-        print(f"| {layout} | {args.frames} | {r['seconds']:.1f} | {r['seconds'] / args.frames:.2f} | "
-              f"{1 / r['seconds']:.3f} | {r['peak_rss_mb']:.0f} | {r['peak_rss_mb'] - r['baseline_rss_mb']:.0f} | "
-              f"{r['shard_bytes'] / 2**20:.2f} |")
+        s = r["seconds"]
+        print(f"| {layout} | {n} | {f} | {s:.1f} | {s / n:.1f} | {s / f:.2f} | {s / (n * f):.2f} | "
+              f"{r['peak_rss_mb']:.0f} | {r['peak_rss_mb'] - r['baseline_rss_mb']:.0f} | {r['shard_bytes'] / 2**20:.2f} |")
 
 
 if __name__ == "__main__":
