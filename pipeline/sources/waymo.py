@@ -4,7 +4,10 @@
 parquet components, waymo_v2.py), both with the LiDAR depth of waymo_lidar.py and the scene assembly
 of waymo_scene.py; `preprocessed` (below); `auto` picks the one whose files are under the root
 (tfrecords: v1; `<split>/camera_image/*.parquet`: v2; else preprocessed). Each camera of a segment is
-one sequence (`<segment>_cam<k>`); `<root>/<split>/...` gives the split, else `train`.
+one sequence (`<segment>_cam<k>`); `<root>/<split>/...` gives the split, else `train`. The cameras of
+a v1/v2 segment are one task's (`shared_input`), read in one pass over the segment's files
+(`convert_together`: each range image decoded once per frame, not once per camera); each is still
+its own scene, report entry and failure.
 
 Preprocessed layout under `dataset.root` (what SM4RT's depth_waymo.py reads): `<seq>/<frame:05d>_<cam>.jpg`,
 `<frame:05d>_<cam>.exr` (float32 sparse LiDAR z in metres, 0 = no return) and `<frame:05d>_<cam>.npz`
