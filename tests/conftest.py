@@ -138,6 +138,8 @@ def ray_local():
     """One local Ray for the whole session (starting one costs seconds)."""
     import ray
 
+    if ray.is_initialized():  # a job run earlier with num_workers > 0 started (and keeps) its own
+        ray.shutdown()
     ray.init(address="local", num_cpus=2, include_dashboard=False, object_store_memory=150 * 2**20, log_to_driver=False,
              runtime_env={"env_vars": {"PYTHONPATH": os.path.dirname(os.path.dirname(__file__))}})
     yield ray
